@@ -1,0 +1,142 @@
+"""One typed configuration for registration, shared by the CLI and the ROS node.
+
+Each field's default mirrors ``config/localizer.yaml``; its ``help`` metadata is both the
+CLI flag's help and the ROS parameter's description. A parameter exists once, here.
+"""
+from __future__ import annotations
+
+import argparse
+from dataclasses import MISSING, asdict, dataclass, field, fields
+from pathlib import Path
+
+
+def _f(default, help: str, cli: bool = True, choices=None):
+    return field(default=default, metadata={"help": help, "cli": cli, "choices": choices})
+
+
+METHODS = ("sift", "torki", "eq4", "sp", "sp_temp", "xfeat", "xfeat_lg")
+
+
+@dataclass
+class LocalizerConfig:
+    # --- the map and the method
+    map_path: str = _f("", "Localization map folder (made by `egoreg map build`).", cli=False)
+    method: str = _f("sift", "Matcher: sift (baseline), torki, eq4, sp, sp_temp (the paper's full "
+                     "method), xfeat, xfeat_lg.", choices=METHODS)
+    features: str = _f("", "Feature family for the embedding variants (sift or xfeat); empty: the "
+                       "method's own (sift for the paper's variants).", choices=("", "sift", "xfeat"))
+    # --- retrieval and matching
+    retrieval_top_k: int = _f(25, "Number of database images retrieved per frame (paper: 25).")
+    ratio: float = _f(0.8, "Lowe ratio-test threshold.")
+    embedding_dim: int = _f(60, "Dimension of the joint Laplacian embedding (paper: 60).")
+    context_roi_scale: float = _f(1.0, "Context-descriptor RoI scale factor (side = 24 x scale x "
+                                  "keypoint scale; paper: 1).")
+    window_length: int = _f(5, "K: previous frames in the sliding window for the temporal term "
+                            "(window holds K+1 frames; paper: up to 20).")
+    sift_max_keypoints: int = _f(4000, "Maximum SIFT keypoints per query frame.")
+    xfeat_max_keypoints: int = _f(4096, "Maximum XFeat keypoints per image.")
+    xfeat_max_size: int = _f(640, "Longer image side fed to XFeat (input resolution).")
+    num_threads: int = _f(1, "Torch CPU threads for learned features (leave a core for tracking).")
+    # --- pose
+    min_inliers: int = _f(12, "Minimum PnP inliers to accept a pose.")
+    ransac_max_error_px: float = _f(8.0, "PnP RANSAC reprojection threshold (pixels).")
+    # --- egocentric front end
+    pruning_enabled: bool = _f(True, "Drop unstable frames (fast head turns, blur) before matching.")
+    pruning_model: str = _f("", "Pruning classifier weights (.npz); empty: the shipped default.")
+    # --- ROS only
+    image_topic: str = _f("/camera/image_raw", "sensor_msgs/Image topic.", cli=False)
+    compressed: bool = _f(False, "Subscribe to <image_topic>/compressed (sensor_msgs/CompressedImage) "
+                          "instead of raw images.", cli=False)
+    camera_info_topic: str = _f("/camera/camera_info", "sensor_msgs/CameraInfo topic.", cli=False)
+    map_frame_id: str = _f("map", "frame_id of published poses (the map's frame).", cli=False)
+    max_registration_rate: float = _f(10.0, "Upper bound on registrations per second (Hz).", cli=False)
+    camera_fx: float = _f(0.0, "Intrinsics from parameters (used when > 0 instead of CameraInfo).", cli=False)
+    camera_fy: float = _f(0.0, "See camera_fx.", cli=False)
+    camera_cx: float = _f(0.0, "See camera_fx (OpenCV pixel convention).", cli=False)
+    camera_cy: float = _f(0.0, "See camera_fx (OpenCV pixel convention).", cli=False)
+    path_max_length: int = _f(1000, "Poses kept in the published nav_msgs/Path.", cli=False)
+
+    def validate(self) -> "LocalizerConfig":
+        if self.method not in METHODS:
+            raise ValueError(f"unknown method {self.method!r}; choose from {', '.join(METHODS)}")
+        if self.features not in ("", "sift", "xfeat"):
+            raise ValueError(f"unknown features {self.features!r}")
+        if self.retrieval_top_k < 1 or self.window_length < 1 or self.embedding_dim < 1:
+            raise ValueError("retrieval_top_k, window_length and embedding_dim must be >= 1")
+        if not (0.0 < self.ratio <= 1.0):
+            raise ValueError("ratio must be in (0, 1]")
+        return self
+
+    @property
+    def feature_kind(self) -> str:
+        """The feature family the method matches."""
+        if self.method in ("xfeat", "xfeat_lg"):
+            return "xfeat"
+        return self.features or "sift"
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    # ------------------------------------------------------------ YAML / CLI
+    @classmethod
+    def from_yaml(cls, path, node_name: str = "egoreg_localizer") -> "LocalizerConfig":
+        """Read a ROS 2 params file (``node: ros__parameters: {...}``) or a flat mapping."""
+        import yaml
+        data = yaml.safe_load(Path(path).read_text()) or {}
+        for key in (node_name, "/" + node_name, "/**"):
+            if isinstance(data.get(key), dict) and "ros__parameters" in data[key]:
+                data = data[key]["ros__parameters"]
+                break
+        return cls.from_mapping(data)
+
+    @classmethod
+    def from_mapping(cls, data: dict) -> "LocalizerConfig":
+        names = {f.name: f for f in fields(cls)}
+        unknown = set(data) - set(names)
+        if unknown:
+            raise ValueError(f"unknown parameter(s): {', '.join(sorted(unknown))}")
+        kw = {k: _coerce(names[k], v) for k, v in data.items()}
+        return cls(**kw).validate()
+
+    @classmethod
+    def add_arguments(cls, parser: argparse.ArgumentParser, only=None) -> None:
+        """Add one --flag per CLI-visible field (dashes for underscores)."""
+        for f in fields(cls):
+            if not f.metadata.get("cli") or (only is not None and f.name not in only):
+                continue
+            flag = "--" + f.name.replace("_", "-")
+            default = f.default if f.default is not MISSING else None
+            if isinstance(default, bool):
+                parser.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction,
+                                    default=None, help=f"{f.metadata['help']} (default: {default})")
+            else:
+                parser.add_argument(flag, dest=f.name, type=type(default), default=None,
+                                    choices=f.metadata.get("choices"),
+                                    help=f"{f.metadata['help']} (default: {default!r})")
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace, base: "LocalizerConfig | None" = None,
+                  **overrides) -> "LocalizerConfig":
+        base = base or cls()
+        kw = base.to_dict()
+        for f in fields(cls):
+            v = getattr(args, f.name, None)
+            if v is not None and f.metadata.get("cli"):
+                kw[f.name] = v
+        kw.update(overrides)
+        return cls(**kw).validate()
+
+
+def _coerce(f, v):
+    t = type(f.default)
+    if t is bool and not isinstance(v, bool):
+        raise ValueError(f"parameter {f.name} must be true/false")
+    if t is float and isinstance(v, int) and not isinstance(v, bool):
+        return float(v)
+    if t in (int, str) and not isinstance(v, t):
+        raise ValueError(f"parameter {f.name} must be of type {t.__name__}")
+    return v
+
+
+def field_help(name: str) -> str:
+    return next(f.metadata["help"] for f in fields(LocalizerConfig) if f.name == name)

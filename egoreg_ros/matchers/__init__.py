@@ -1,0 +1,21 @@
+"""Matchers by ``--method`` name."""
+from __future__ import annotations
+
+from .base import DbImage, Matcher, QueryFrame, SequenceRequiredError  # noqa: F401
+
+# method name -> (module, class). Imported lazily: learned matchers need torch.
+_REGISTRY = {
+    "sift": ("nearest_neighbor", "RatioTestMatcher"),
+}
+
+
+def available_methods() -> list[str]:
+    return list(_REGISTRY)
+
+
+def get_matcher(method: str, **conf) -> Matcher:
+    if method not in _REGISTRY:
+        raise ValueError(f"unknown method {method!r}; choose from {', '.join(_REGISTRY)}")
+    import importlib
+    mod, cls = _REGISTRY[method]
+    return getattr(importlib.import_module(f"{__name__}.{mod}"), cls)(**conf)

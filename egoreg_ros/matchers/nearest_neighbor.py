@@ -1,0 +1,52 @@
+"""The baseline: nearest neighbour in descriptor space + Lowe's ratio test (paper: SIFT baseline)."""
+from __future__ import annotations
+
+import numpy as np
+
+from .base import DbImage, Matcher, QueryFrame, empty_matches
+
+
+def ratio_test_matches(desc_q: np.ndarray, desc_db: np.ndarray, ratio: float = 0.8,
+                       mutual: bool = False) -> np.ndarray:
+    """(M, 2) pairs (i, j): j is i's nearest neighbour in desc_db and d1 < ratio * d2.
+
+    Descriptors are unit-norm rows, so squared distances come from one matrix product.
+    """
+    if len(desc_q) == 0 or len(desc_db) < 2:
+        return empty_matches()
+    sim = desc_q @ desc_db.T                       # (p, q) cosine similarity
+    d2 = np.maximum(2.0 - 2.0 * sim, 0.0)          # squared L2 distances
+    two = np.argpartition(d2, 1, axis=1)[:, :2]
+    rows = np.arange(len(desc_q))
+    a, b = d2[rows, two[:, 0]], d2[rows, two[:, 1]]
+    swap = b < a
+    nn = np.where(swap, two[:, 1], two[:, 0])
+    best, second = np.where(swap, b, a), np.where(swap, a, b)
+    keep = best < (ratio ** 2) * second
+    if mutual:
+        back = np.argmin(d2, axis=0)
+        keep &= back[nn] == rows
+    i = rows[keep]
+    return np.stack([i, nn[keep]], axis=1).astype(np.int64)
+
+
+def mutual_nn_matches(desc_q: np.ndarray, desc_db: np.ndarray, min_sim: float = -1.0) -> np.ndarray:
+    """(M, 2) mutual nearest neighbours (cosine similarity above ``min_sim``)."""
+    if len(desc_q) == 0 or len(desc_db) == 0:
+        return empty_matches()
+    sim = desc_q @ desc_db.T
+    fwd = np.argmax(sim, axis=1)
+    back = np.argmax(sim, axis=0)
+    rows = np.arange(len(desc_q))
+    keep = (back[fwd] == rows) & (sim[rows, fwd] > min_sim)
+    return np.stack([rows[keep], fwd[keep]], axis=1).astype(np.int64)
+
+
+class RatioTestMatcher(Matcher):
+    """``sift``: SIFT + nearest neighbour + ratio test."""
+    name = "sift"
+    feature_kind = "sift"
+    default_conf = {"ratio": 0.8}
+
+    def match(self, query: QueryFrame, db: DbImage) -> np.ndarray:
+        return ratio_test_matches(query.features.descriptors, db.features.descriptors, self.conf["ratio"])
