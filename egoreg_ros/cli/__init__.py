@@ -1,1 +1,73 @@
-def main(): print('cli')
+"""``egoreg``: the command line. Each subcommand group lives in its own module here and
+exposes ``register(subparsers)``; its handler gets the parsed args and returns an exit code.
+
+Errors that are the user's (bad paths, corrupt images, a wrong map) are raised as
+``CliError`` / ``InputError`` / ``MapError`` and printed as one line with exit status 2,
+never as a traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+# subcommand modules, in --help order
+_COMMANDS = ["demo", "synth", "map", "register", "eval", "match", "bench", "pruning", "bag"]
+
+
+class CliError(Exception):
+    """A user-facing error: printed as one line, exit status 2."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="egoreg",
+        description="Egocentric video registration against a prebuilt 3D model, by day and by night.")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser.add_argument("-q", "--quiet", action="store_true", help="warnings and errors only")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in _COMMANDS:
+        try:
+            mod = importlib.import_module(f"{__name__}.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"{__name__}.{name}":
+                continue  # subcommand not part of this build
+            raise
+        mod.register(sub)
+    return parser
+
+
+def user_errors() -> tuple:
+    from ..io_utils import InputError
+    from ..cameras import CamerasFileError
+    errs = [CliError, InputError, CamerasFileError, FileNotFoundError]
+    try:
+        from ..map.format import MapError
+        errs.append(MapError)
+    except ImportError:
+        pass
+    return tuple(errs)
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    level = logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO
+    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+                        datefmt="%H:%M:%S")
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except user_errors() as exc:
+        print(f"egoreg {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"egoreg {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
