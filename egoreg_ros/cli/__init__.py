@@ -50,12 +50,23 @@ def user_errors() -> tuple:
     return tuple(errs)
 
 
+def _quiet_colmap(verbose: bool) -> None:
+    """COLMAP logs every step at INFO through glog; keep its warnings and errors only."""
+    try:
+        import pycolmap
+        pycolmap.logging.minloglevel = 0 if verbose else 1
+    except (ImportError, AttributeError):
+        pass
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     level = logging.DEBUG if args.verbose else logging.WARNING if args.quiet else logging.INFO
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s",
                         datefmt="%H:%M:%S")
+    logging.getLogger("faiss").setLevel(logging.WARNING)  # its loader logs every CPU-feature probe
+    _quiet_colmap(args.verbose)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

@@ -1,0 +1,310 @@
+"""Build a localization map from daytime photos with pycolmap.
+
+Steps: SIFT (our extractor, so that map and query descriptors are the same) -> COLMAP
+database -> pair matching with geometric verification (exhaustive for small sets,
+sequential for videos, retrieval-based pairs for large collections) -> incremental
+mapping (retried with a relaxed initialisation when the default one fails, as on a
+forward-moving camera) -> optional similarity alignment to ground-truth cameras ->
+per-image keypoints/descriptors with their 3D point ids -> retrieval index -> map folder
+(written atomically by ``format.MapWriter``).
+"""
+from __future__ import annotations
+
+import logging
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..cameras import COLMAP_PIXEL_OFFSET, CameraPose, read_cameras_csv, rotmat_to_quat
+from ..features import get_extractor
+from ..features.sift import to_colmap_uint8
+from ..io_utils import InputError, list_images, read_gray
+from .format import MapError, MapWriter
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class MapBuildOptions:
+    features: list = field(default_factory=lambda: ["sift"])
+    sift_max_keypoints: int = 4000
+    matching: str = "auto"            # auto | exhaustive | sequential | retrieval
+    exhaustive_max_images: int = 100  # auto: exhaustive up to this many images
+    sequential_overlap: int = 10
+    retrieval_pairs: int = 20         # pairs per image for retrieval-based matching
+    single_camera: bool = False       # one shared camera for all images (a video); else per image
+    num_threads: int = -1
+    seed: int = 0
+    min_registered_fraction: float = 0.8  # below this the relaxed initialisation is tried too
+
+
+def _intrinsics_key(c: CameraPose):
+    return (c.width, c.height, round(c.fx, 6), round(c.fy, 6), round(c.cx, 6), round(c.cy, 6))
+
+
+def _recon_camera_to_pose(name: str, cam, cam_from_world) -> CameraPose:
+    """pycolmap camera + pose -> CameraPose (pinhole part, OpenCV pixel convention)."""
+    p = list(cam.params)
+    model = cam.model.name
+    if model in ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL", "SIMPLE_RADIAL_FISHEYE", "RADIAL_FISHEYE"):
+        fx = fy = p[0]
+        cx, cy = p[1], p[2]
+    else:  # PINHOLE, OPENCV, FULL_OPENCV, ...: fx, fy, cx, cy first
+        fx, fy, cx, cy = p[:4]
+    R = cam_from_world.rotation.matrix()
+    return CameraPose(name, int(cam.width), int(cam.height), float(fx), float(fy),
+                      float(cx) - COLMAP_PIXEL_OFFSET, float(cy) - COLMAP_PIXEL_OFFSET,
+                      rotmat_to_quat(R), np.asarray(cam_from_world.translation, np.float64))
+
+
+def build_map(images_dir, out, names_file=None, cameras_csv=None, align_csv=None,
+              options: MapBuildOptions | None = None, overwrite: bool = False) -> Path:
+    import pycolmap
+
+    opts = options or MapBuildOptions()
+    images_dir = Path(images_dir)
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+    names = list_images(images_dir, names_file)
+    unknown = [k for k in opts.features if k not in ("sift", "xfeat")]
+    if unknown or "sift" not in opts.features:
+        raise InputError(f"--features must include sift (the SfM runs on it); unknown: {unknown}")
+    known_cams = read_cameras_csv(cameras_csv) if cameras_csv else None
+    if known_cams is not None:
+        missing = [n for n in names if n not in known_cams]
+        if missing:
+            raise InputError(f"{cameras_csv}: no intrinsics for {len(missing)} image(s): {', '.join(missing[:5])}")
+    gt_cams = read_cameras_csv(align_csv) if align_csv else None
+    log.info("building a map from %d images in %s", len(names), images_dir)
+
+    with MapWriter(out, overwrite=overwrite) as writer, tempfile.TemporaryDirectory(prefix="egoreg-sfm-") as work:
+        work = Path(work)
+        # ---------------------------------------------------------- features
+        t0 = time.perf_counter()
+        sift = get_extractor("sift", max_keypoints=opts.sift_max_keypoints)
+        feats, grays = {}, {}
+        for i, n in enumerate(names):
+            g = read_gray(images_dir / n)
+            if known_cams is not None and (g.shape[1], g.shape[0]) != (known_cams[n].width, known_cams[n].height):
+                raise InputError(f"{n}: image is {g.shape[1]}x{g.shape[0]} but cameras file says "
+                                 f"{known_cams[n].width}x{known_cams[n].height}")
+            feats[n] = sift.extract(g)
+            if "xfeat" in opts.features:
+                grays[n] = g
+            if (i + 1) % 10 == 0 or i + 1 == len(names):
+                log.info("  SIFT: %d/%d images (%d keypoints in the last)", i + 1, len(names), len(feats[n]))
+        timings["features_s"] = time.perf_counter() - t0
+
+        # ---------------------------------------------------------- database
+        db_path = work / "database.db"
+        reader = pycolmap.ImageReaderOptions()
+        mode = pycolmap.CameraMode.SINGLE if opts.single_camera else pycolmap.CameraMode.PER_IMAGE
+        if known_cams is not None:
+            groups = {_intrinsics_key(known_cams[n]) for n in names}
+            if len(groups) == 1:
+                mode = pycolmap.CameraMode.SINGLE
+            reader.camera_model = "PINHOLE"
+        pycolmap.Database.open(db_path).close()  # import_images needs an existing database
+        pycolmap.import_images(db_path, images_dir, mode, names, reader)
+        db = pycolmap.Database.open(db_path)
+        try:
+            images = {im.name: im for im in db.read_all_images()}
+            done_cams = set()
+            for n in names:
+                im = images[n]
+                if known_cams is not None and im.camera_id not in done_cams:
+                    c = known_cams[n]
+                    cam = db.read_camera(im.camera_id)
+                    cam.model = "PINHOLE"
+                    cam.params = [c.fx, c.fy, c.cx + COLMAP_PIXEL_OFFSET, c.cy + COLMAP_PIXEL_OFFSET]
+                    cam.has_prior_focal_length = True
+                    db.update_camera(cam)
+                    done_cams.add(im.camera_id)
+                f = feats[n]
+                kp = np.column_stack([f.keypoints + COLMAP_PIXEL_OFFSET, f.scales, f.orientations]).astype(np.float32)
+                db.write_keypoints(im.image_id, kp)
+                db.write_descriptors(im.image_id, pycolmap.FeatureDescriptors(
+                    pycolmap.FeatureExtractorType.SIFT, to_colmap_uint8(f.descriptors)))
+        finally:
+            db.close()
+
+        # ---------------------------------------------------------- matching
+        t0 = time.perf_counter()
+        method = opts.matching
+        if method == "auto":
+            method = "exhaustive" if len(names) <= opts.exhaustive_max_images else "retrieval"
+        mopt = pycolmap.FeatureMatchingOptions()
+        mopt.num_threads = opts.num_threads
+        mopt.use_gpu = False
+        log.info("matching image pairs (%s)", method)
+        if method == "exhaustive":
+            pycolmap.match_exhaustive(db_path, matching_options=mopt, device=pycolmap.Device.cpu)
+        elif method == "sequential":
+            popt = pycolmap.SequentialPairingOptions()
+            popt.overlap = opts.sequential_overlap
+            pycolmap.match_sequential(db_path, matching_options=mopt, pairing_options=popt,
+                                      device=pycolmap.Device.cpu)
+        elif method == "retrieval":
+            pairs_file = work / "pairs.txt"
+            _write_retrieval_pairs(pairs_file, names, [feats[n].descriptors for n in names],
+                                   opts.retrieval_pairs, opts.seed)
+            popt = pycolmap.ImportedPairingOptions()
+            popt.match_list_path = str(pairs_file)
+            pycolmap.match_image_pairs(db_path, matching_options=mopt, pairing_options=popt,
+                                       device=pycolmap.Device.cpu)
+        else:
+            raise InputError(f"unknown matching mode {opts.matching!r}")
+        timings["matching_s"] = time.perf_counter() - t0
+
+        # ---------------------------------------------------------- mapping
+        t0 = time.perf_counter()
+        rec, attempt = _incremental_mapping(db_path, images_dir, work, len(names), known_cams is not None, opts)
+        timings["mapping_s"] = time.perf_counter() - t0
+        reg_names = sorted(rec.images[i].name for i in rec.reg_image_ids())
+        log.info("reconstruction: %d/%d images registered, %d 3D points (%s initialisation)",
+                 len(reg_names), len(names), rec.num_points3D(), attempt)
+        if len(reg_names) < 2:
+            raise MapError("structure from motion failed: fewer than 2 images registered; check that the "
+                           "photos overlap and are sharp")
+
+        # ---------------------------------------------------------- alignment
+        alignment = None
+        if gt_cams is not None:
+            alignment = _align(rec, gt_cams)
+            log.info("aligned to %s: centre RMS %.3f m, median rotation %.2f deg over %d cameras",
+                     align_csv, alignment["center_rms_m"], alignment.get("rotation_median_deg", float("nan")),
+                     alignment["cameras"])
+
+        # ---------------------------------------------------------- per-image data
+        db_cams, point_ids = [], {}
+        for n in reg_names:
+            im = rec.find_image_with_name(n)
+            db_cams.append(_recon_camera_to_pose(n, rec.cameras[im.camera_id], im.cam_from_world()))
+            pid = np.full(len(feats[n]), -1, np.int64)
+            for j, p2 in enumerate(im.points2D):
+                if p2.has_point3D():
+                    pid[j] = p2.point3D_id
+            point_ids[n] = pid
+        ids = np.array(sorted(rec.point3D_ids()), np.int64)
+        xyz = np.array([rec.points3D[int(i)].xyz for i in ids], np.float64).reshape(-1, 3)
+        track = np.array([rec.points3D[int(i)].track.length() for i in ids], np.int64)
+
+        t0 = time.perf_counter()
+        writer.write_reconstruction(rec)
+        writer.write_cameras(db_cams)
+        writer.save_npz("points3D.npz", {"ids": ids, "xyz": xyz, "track_length": track})
+        kinds = {"sift": ([feats[n] for n in reg_names], [point_ids[n] for n in reg_names])}
+        for kind, (fl, pl) in kinds.items():
+            writer.write_features(kind, reg_names, fl, pl)
+        retrieval_info = {}
+        for kind, (fl, _) in kinds.items():
+            retrieval_info[kind] = _write_retrieval(writer, kind, [f.descriptors for f in fl], opts.seed)
+        timings["index_s"] = time.perf_counter() - t0
+        timings["total_s"] = time.perf_counter() - t_start
+        stats = {
+            "input_images": len(names), "registered_images": len(reg_names),
+            "unregistered": sorted(set(names) - set(reg_names)),
+            "points3D": int(len(ids)), "mean_track_length": float(track.mean()) if len(track) else 0.0,
+            "mean_reprojection_error_px": float(rec.compute_mean_reprojection_error()),
+            "initialisation": attempt, "matching": method, "timings": timings,
+        }
+        params = {**asdict(opts), "images": str(images_dir), "cameras": str(cameras_csv) if cameras_csv else None,
+                  "intrinsics": "fixed from cameras file" if known_cams is not None else "estimated (SfM)",
+                  "align": str(align_csv) if align_csv else None}
+        path = writer.commit(features=list(kinds), parameters=params, stats=stats,
+                             alignment=alignment, retrieval=retrieval_info,
+                             frame="ground truth (aligned)" if alignment else "SfM (arbitrary similarity)")
+    log.info("map written to %s in %.1f s", path, timings["total_s"])
+    return path
+
+
+def _mapping_options(n_images: int, fixed_intrinsics: bool, opts: MapBuildOptions, relaxed: bool):
+    import pycolmap
+    o = pycolmap.IncrementalPipelineOptions()
+    o.num_threads = opts.num_threads
+    o.random_seed = opts.seed
+    o.mapper.random_seed = opts.seed
+    o.min_model_size = min(o.min_model_size, max(2, n_images // 2))
+    o.extract_colors = False
+    if fixed_intrinsics:
+        o.ba_refine_focal_length = False
+        o.ba_refine_principal_point = False
+        o.ba_refine_extra_params = False
+        o.mapper.abs_pose_refine_focal_length = False
+        o.mapper.abs_pose_refine_extra_params = False
+    if relaxed:
+        # A forward-moving camera (a car, a walker looking ahead) has small triangulation
+        # angles and pure forward motion between neighbours: COLMAP's default initial-pair
+        # tests reject every pair.
+        o.mapper.init_min_tri_angle = 2.0
+        o.mapper.init_max_forward_motion = 1.0
+        o.mapper.init_min_num_inliers = 50
+        o.init_num_trials = 400
+    return o
+
+
+def _incremental_mapping(db_path, images_dir, work: Path, n_images: int, fixed: bool, opts: MapBuildOptions):
+    import pycolmap
+    best, best_attempt = None, None
+    for attempt in ("default", "relaxed"):
+        out = work / f"sfm-{attempt}"
+        out.mkdir()
+        log.info("incremental mapping (%s initialisation)", attempt)
+        recs = pycolmap.incremental_mapping(db_path, images_dir, out,
+                                            _mapping_options(n_images, fixed, opts, attempt == "relaxed"))
+        if recs:
+            rec = max(recs.values(), key=lambda r: r.num_reg_images())
+            if best is None or rec.num_reg_images() > best.num_reg_images():
+                best, best_attempt = rec, attempt
+        if best is not None and best.num_reg_images() >= opts.min_registered_fraction * n_images:
+            break
+        log.info("  %s initialisation registered %d/%d images", attempt,
+                 best.num_reg_images() if best else 0, n_images)
+    if best is None:
+        raise MapError("structure from motion failed: no initial image pair found, even with a relaxed "
+                       "initialisation; the photos may not overlap enough")
+    return best, best_attempt
+
+
+def _align(rec, gt_cams: dict) -> dict:
+    import pycolmap
+    from ..alignment import alignment_residuals, estimate_similarity
+    names = [rec.images[i].name for i in rec.reg_image_ids() if rec.images[i].name in gt_cams]
+    if len(names) < 3:
+        raise InputError(f"alignment needs at least 3 registered images with ground truth, found {len(names)}")
+    ims = [rec.find_image_with_name(n) for n in names]
+    c_src = np.array([im.projection_center() for im in ims])
+    R_src = np.array([im.cam_from_world().rotation.matrix() for im in ims])
+    c_dst = np.array([gt_cams[n].center for n in names])
+    R_dst = np.array([gt_cams[n].R for n in names])
+    sim = estimate_similarity(c_src, c_dst, R_src, R_dst)
+    rec.transform(pycolmap.Sim3d(sim.matrix()))
+    res = alignment_residuals(sim, c_src, c_dst, R_src, R_dst)
+    res["scale"] = float(sim.scale)
+    return res
+
+
+def _write_retrieval(writer: MapWriter, kind: str, descs: list, seed: int) -> dict:
+    from ..retrieval import RetrievalIndex, Vocabulary
+    allx = np.concatenate(descs) if descs else np.zeros((0, 1), np.float32)
+    vocab = Vocabulary.train(allx, seed=seed)
+    index = RetrievalIndex.build(vocab, descs)
+    writer.save_npz(f"retrieval/{kind}.npz", index.to_arrays())
+    return {"words": vocab.num_words, "vocabulary": "k-means on this map's own database descriptors",
+            "weighting": "tf-idf, L2-normalised, cosine score (inverted file)"}
+
+
+def _write_retrieval_pairs(path: Path, names: list, descs: list, per_image: int, seed: int) -> None:
+    """Pairs for large collections: each image with its top-N retrieval neighbours."""
+    from ..retrieval import RetrievalIndex, Vocabulary
+    index = RetrievalIndex.build(Vocabulary.train(np.concatenate(descs), seed=seed), descs)
+    pairs = set()
+    for i, d in enumerate(descs):
+        top, _ = index.query(d, per_image + 1)
+        for j in top:
+            if j != i:
+                pairs.add(tuple(sorted((names[i], names[int(j)]))))
+    path.write_text("".join(f"{a} {b}\n" for a, b in sorted(pairs)))

@@ -1,0 +1,315 @@
+"""On-disk format of a localization map, and the reader the registration uses.
+
+A map is a folder::
+
+    MAP/
+      manifest.json            format name + version, parameters, statistics, alignment,
+                               sha256 and size of every other file
+      reconstruction/          the COLMAP model (cameras/images/points3D ... .bin)
+      cameras.csv              database images: intrinsics + pose (cameras.csv format,
+                               OpenCV pixel convention, in the map's (aligned) frame)
+      points3D.npz             ids (P,), xyz (P, 3) float64, track_length (P,)
+      features/<kind>.npz      per database image, concatenated: keypoints, scales,
+                               orientations, descriptors (float16), scores, point3D_ids
+                               (int64, -1 = none), with names and offsets (n+1,)
+      features/<kind>.extras.npz  optional per-keypoint arrays precomputed for matchers
+                               (e.g. the paper's context descriptors), same offsets
+      retrieval/<kind>.npz     visual vocabulary + tf-idf inverted file (retrieval.py)
+
+The writer builds the folder under a temporary name beside the target and renames it into
+place, so a failed build never leaves a half map, and an existing map is replaced only
+once the new one is complete. The reader checks the manifest's format and version and every
+file's checksum and says what is wrong with an old, partial or damaged map.
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import json
+import logging
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ..cameras import CameraPose, read_cameras_csv, write_cameras_csv
+from ..features.base import Features
+from ..matchers.base import DbImage
+
+log = logging.getLogger(__name__)
+
+MAP_FORMAT = "egoreg_ros-map"
+MAP_FORMAT_VERSION = 1
+MANIFEST = "manifest.json"
+
+
+class MapError(Exception):
+    """A map that is missing, partial, damaged or of another format version."""
+
+
+# ---------------------------------------------------------------- writing
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def features_to_arrays(names: list[str], feats: list[Features], point3D_ids: list[np.ndarray]) -> dict:
+    """Concatenate per-image Features (same kind) into the features/<kind>.npz layout."""
+    offsets = np.zeros(len(feats) + 1, np.int64)
+    offsets[1:] = np.cumsum([len(f) for f in feats])
+    dim = feats[0].descriptors.shape[1] if feats else 0
+    cat = (lambda attr, shape, dt: np.concatenate([getattr(f, attr).reshape(shape) for f in feats]).astype(dt)
+           if feats else np.zeros((0,) + shape[1:], dt))
+    return {
+        "names": np.asarray(names),
+        "offsets": offsets,
+        "image_sizes": np.asarray([f.image_size for f in feats], np.int64).reshape(-1, 2),
+        "keypoints": cat("keypoints", (-1, 2), np.float32),
+        "scales": cat("scales", (-1,), np.float32),
+        "orientations": cat("orientations", (-1,), np.float32),
+        "descriptors": cat("descriptors", (-1, dim), np.float16),
+        "scores": cat("scores", (-1,), np.float32),
+        "point3D_ids": (np.concatenate([np.asarray(p, np.int64) for p in point3D_ids])
+                        if point3D_ids else np.zeros(0, np.int64)),
+    }
+
+
+class MapWriter:
+    """Write a map into a temporary folder; ``commit()`` renames it into place.
+
+    Use as a context manager: if the block raises, the temporary folder is removed and any
+    existing map at ``out`` is left untouched.
+    """
+
+    def __init__(self, out, overwrite: bool = False):
+        self.out = Path(out)
+        if self.out.exists() and not overwrite:
+            raise MapError(f"{self.out} already exists (use --overwrite to replace it)")
+        self.out.parent.mkdir(parents=True, exist_ok=True)
+        self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.building-", dir=self.out.parent))
+        self.manifest: dict = {"format": MAP_FORMAT, "version": MAP_FORMAT_VERSION}
+        self._committed = False
+
+    def __enter__(self) -> "MapWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if not self._committed:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+
+    def path(self, rel: str) -> Path:
+        p = self.tmp / rel
+        p.parent.mkdir(parents=True, exist_ok=True)
+        return p
+
+    def save_npz(self, rel: str, arrays: dict) -> None:
+        with open(self.path(rel), "wb") as f:
+            np.savez(f, **arrays)
+
+    def write_reconstruction(self, reconstruction) -> None:
+        d = self.path("reconstruction")
+        d.mkdir(exist_ok=True)
+        reconstruction.write(str(d))
+
+    def write_cameras(self, cameras: list[CameraPose]) -> None:
+        write_cameras_csv(self.path("cameras.csv"), cameras)
+
+    def write_features(self, kind: str, names, feats, point3D_ids, extras: dict | None = None) -> None:
+        self.save_npz(f"features/{kind}.npz", features_to_arrays(list(names), list(feats), list(point3D_ids)))
+        if extras:
+            self.save_npz(f"features/{kind}.extras.npz", extras)
+
+    def commit(self, **manifest) -> Path:
+        """Checksum every file, write the manifest, and rename the folder into place."""
+        self.manifest.update(manifest)
+        self.manifest.setdefault("created", _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"))
+        from .. import __version__
+        self.manifest.setdefault("egoreg_ros_version", __version__)
+        files = {}
+        for p in sorted(self.tmp.rglob("*")):
+            if p.is_file():
+                rel = p.relative_to(self.tmp).as_posix()
+                files[rel] = {"sha256": _sha256(p), "bytes": p.stat().st_size}
+        self.manifest["files"] = files
+        (self.tmp / MANIFEST).write_text(json.dumps(self.manifest, indent=2, default=_json_default) + "\n")
+        backup = None
+        if self.out.exists():
+            backup = self.out.parent / f".{self.out.name}.old-{os.getpid()}"
+            os.replace(self.out, backup)
+        try:
+            os.replace(self.tmp, self.out)
+        except BaseException:
+            if backup is not None:
+                os.replace(backup, self.out)
+            raise
+        self._committed = True
+        if backup is not None:
+            shutil.rmtree(backup, ignore_errors=True)
+        return self.out
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o)}")
+
+
+# ---------------------------------------------------------------- reading
+def read_manifest(path) -> dict:
+    path = Path(path)
+    if not path.exists():
+        raise MapError(f"map not found: {path}")
+    if not path.is_dir():
+        raise MapError(f"not a map folder: {path}")
+    mf = path / MANIFEST
+    if not mf.is_file():
+        hint = " (an interrupted build?)" if any(path.iterdir()) else " (empty folder)"
+        raise MapError(f"{path} is not an egoreg map: no {MANIFEST}{hint}")
+    try:
+        manifest = json.loads(mf.read_text())
+    except (OSError, ValueError) as exc:
+        raise MapError(f"{mf}: unreadable manifest ({exc})") from None
+    if manifest.get("format") != MAP_FORMAT:
+        raise MapError(f"{path}: not an egoreg map (format {manifest.get('format')!r})")
+    if manifest.get("version") != MAP_FORMAT_VERSION:
+        raise MapError(f"{path}: map format version {manifest.get('version')}, this egoreg_ros reads "
+                       f"version {MAP_FORMAT_VERSION}; rebuild it with `egoreg map build`")
+    return manifest
+
+
+def verify_files(path, manifest: dict, checksums: bool = True) -> None:
+    path = Path(path)
+    files = manifest.get("files", {})
+    for rel, meta in files.items():
+        p = path / rel
+        if not p.is_file():
+            raise MapError(f"{path}: partial map, missing {rel}")
+        if p.stat().st_size != meta.get("bytes"):
+            raise MapError(f"{path}: damaged map, {rel} has {p.stat().st_size} bytes, manifest says {meta.get('bytes')}")
+        if checksums and _sha256(p) != meta.get("sha256"):
+            raise MapError(f"{path}: damaged map, checksum mismatch for {rel}")
+    for required in ("cameras.csv", "points3D.npz"):
+        if required not in files:
+            raise MapError(f"{path}: partial map, manifest lists no {required}")
+
+
+class LocalizationMap:
+    """A map loaded for registration: database images, their features, 3D points, retrieval."""
+
+    def __init__(self, path, verify_checksums: bool = True):
+        self.path = Path(path)
+        self.manifest = read_manifest(self.path)
+        verify_files(self.path, self.manifest, checksums=verify_checksums)
+        try:
+            self.cameras: dict[str, CameraPose] = read_cameras_csv(self.path / "cameras.csv")
+            with np.load(self.path / "points3D.npz") as z:
+                ids, xyz = z["ids"].astype(np.int64), z["xyz"].astype(np.float64)
+        except (OSError, ValueError, KeyError) as exc:
+            raise MapError(f"{self.path}: damaged map ({exc})") from None
+        self.point_ids = ids
+        self.points_xyz = xyz
+        self._row_of_point = {int(i): r for r, i in enumerate(ids)}
+        order = np.argsort(ids)
+        self._sorted_ids, self._sorted_rows = ids[order], order
+        self._features: dict[str, dict] = {}
+        self._extras: dict[str, dict] = {}
+        self._retrieval: dict = {}
+        self._db_cache: dict = {}
+
+    # --------------------------------------------------------- contents
+    @property
+    def feature_kinds(self) -> list[str]:
+        return list(self.manifest.get("features", []))
+
+    @property
+    def db_names(self) -> list[str]:
+        return list(self._feature_arrays(self.feature_kinds[0])["names"])
+
+    def _feature_arrays(self, kind: str) -> dict:
+        if kind not in self._features:
+            p = self.path / "features" / f"{kind}.npz"
+            if kind not in self.feature_kinds or not p.is_file():
+                raise MapError(f"{self.path}: the map has no {kind} features (it has: "
+                               f"{', '.join(self.feature_kinds) or 'none'}); rebuild with "
+                               f"`egoreg map build --features {kind}`")
+            with np.load(p) as z:
+                a = {k: z[k] for k in z.files}
+            a["names"] = [str(n) for n in a["names"]]
+            a["index"] = {n: i for i, n in enumerate(a["names"])}
+            a["descriptors"] = a["descriptors"].astype(np.float32)
+            self._features[kind] = a
+        return self._features[kind]
+
+    def _extra_arrays(self, kind: str) -> dict:
+        if kind not in self._extras:
+            p = self.path / "features" / f"{kind}.extras.npz"
+            if p.is_file():
+                with np.load(p) as z:
+                    self._extras[kind] = {k: z[k].astype(np.float32) for k in z.files}
+            else:
+                self._extras[kind] = {}
+        return self._extras[kind]
+
+    def db_image(self, name_or_index, kind: str = "sift") -> DbImage:
+        a = self._feature_arrays(kind)
+        i = a["index"][name_or_index] if isinstance(name_or_index, str) else int(name_or_index)
+        key = (kind, i)
+        if key not in self._db_cache:
+            s, e = int(a["offsets"][i]), int(a["offsets"][i + 1])
+            name = a["names"][i]
+            f = Features(a["keypoints"][s:e], a["scales"][s:e], a["orientations"][s:e],
+                         a["descriptors"][s:e], a["scores"][s:e], tuple(int(v) for v in a["image_sizes"][i]), kind)
+            extras = {k: v[s:e] for k, v in self._extra_arrays(kind).items()}
+            self._db_cache[key] = DbImage(name=name, features=f, point3D_ids=a["point3D_ids"][s:e],
+                                          camera=self.cameras.get(name), extras=extras)
+        return self._db_cache[key]
+
+    def num_db_images(self, kind: str = "sift") -> int:
+        return len(self._feature_arrays(kind)["names"])
+
+    def xyz(self, point3D_ids: np.ndarray) -> np.ndarray:
+        """World coordinates of the given 3D point ids (all must exist)."""
+        ids = np.asarray(point3D_ids, np.int64)
+        pos = np.searchsorted(self._sorted_ids, ids)
+        pos = np.clip(pos, 0, len(self._sorted_ids) - 1)
+        if len(ids) and not np.all(self._sorted_ids[pos] == ids):
+            raise MapError(f"{self.path}: damaged map, features reference unknown 3D points")
+        return self.points_xyz[self._sorted_rows[pos]]
+
+    def retrieval(self, kind: str = "sift"):
+        if kind not in self._retrieval:
+            from ..retrieval import RetrievalIndex
+            p = self.path / "retrieval" / f"{kind}.npz"
+            if not p.is_file():
+                raise MapError(f"{self.path}: the map has no retrieval index for {kind} features")
+            with np.load(p) as z:
+                self._retrieval[kind] = RetrievalIndex.from_arrays({k: z[k] for k in z.files})
+        return self._retrieval[kind]
+
+    def reconstruction(self):
+        import pycolmap
+        return pycolmap.Reconstruction(str(self.path / "reconstruction"))
+
+    def summary(self) -> dict:
+        """What `egoreg map info` prints."""
+        m = self.manifest
+        out = {"path": str(self.path), "format version": m.get("version"), "created": m.get("created"),
+               "database images": len(self.cameras), "3D points": int(len(self.point_ids)),
+               "features": {}}
+        for kind in self.feature_kinds:
+            a = self._feature_arrays(kind)
+            pid = a["point3D_ids"]
+            out["features"][kind] = {"keypoints": int(len(pid)), "with 3D point": int((pid >= 0).sum()),
+                                     "dim": int(a["descriptors"].shape[1]) if a["descriptors"].ndim == 2 else 0,
+                                     "extras": sorted(self._extra_arrays(kind))}
+        out.update({k: m[k] for k in ("stats", "alignment", "retrieval", "parameters") if k in m})
+        return out
