@@ -38,7 +38,7 @@ class Vocabulary:
 
     @classmethod
     def train(cls, descriptors: np.ndarray, num_words: int | None = None, seed: int = 0,
-              niter: int = 10, max_points_per_word: int = 32) -> "Vocabulary":
+              niter: int = 10, max_points_per_word: int = 40) -> "Vocabulary":
         import faiss
         x = np.ascontiguousarray(descriptors, dtype=np.float32)
         if num_words is None:

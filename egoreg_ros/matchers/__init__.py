@@ -13,9 +13,13 @@ def available_methods() -> list[str]:
     return list(_REGISTRY)
 
 
-def get_matcher(method: str, **conf) -> Matcher:
+def matcher_class(method: str) -> type:
     if method not in _REGISTRY:
         raise ValueError(f"unknown method {method!r}; choose from {', '.join(_REGISTRY)}")
     import importlib
     mod, cls = _REGISTRY[method]
-    return getattr(importlib.import_module(f"{__name__}.{mod}"), cls)(**conf)
+    return getattr(importlib.import_module(f"{__name__}.{mod}"), cls)
+
+
+def get_matcher(method: str, **conf) -> Matcher:
+    return matcher_class(method)(**conf)

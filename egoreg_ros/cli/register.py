@@ -1,0 +1,68 @@
+"""``egoreg register``: register query frames (photos, a video, a rosbag2) against a map."""
+from __future__ import annotations
+
+import logging
+
+from ..config import LocalizerConfig
+from . import CliError
+
+log = logging.getLogger(__name__)
+
+
+def register(sub) -> None:
+    p = sub.add_parser("register", help="register query frames against a map -> poses.csv",
+                       description="Register each query frame: features -> retrieval of the top-K database "
+                                   "images -> matching -> 2D-3D correspondences -> PnP RANSAC with covariance. "
+                                   "Writes one poses.csv row per frame as it is produced.")
+    p.add_argument("--map", required=True, help="map folder (egoreg map build)")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--images", help="folder of query images (sorted by name)")
+    src.add_argument("--video", help="video file (frames in order; a sequence)")
+    src.add_argument("--bag", help="rosbag2 recording (mcap or sqlite3; a sequence)")
+    p.add_argument("--list", dest="names_file", help="with --images: text file of image names to register")
+    p.add_argument("--topic", help="with --bag: image topic (default: /camera/image_raw or the only image topic)")
+    p.add_argument("--cameras", help="cameras.csv with the query intrinsics (else: a bag's CameraInfo, "
+                                     "or a guess whose focal length PnP estimates)")
+    p.add_argument("--sequence", action="store_true",
+                   help="with --images: the images are consecutive video frames (pruning + KLT window); "
+                        "implied for --video, --bag and by --method sp_temp")
+    p.add_argument("--config", help="parameters YAML (config/localizer.yaml format); flags override it")
+    p.add_argument("--out", required=True, help="output poses.csv")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
+    LocalizerConfig.add_arguments(p)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from ..cameras import read_cameras_csv
+    from ..localizer import Localizer
+    from ..poses_csv import PoseLogWriter
+    from ..registration import register_frames
+    from ..sources import bag_frames, image_folder_frames, video_frames
+
+    base = LocalizerConfig.from_yaml(args.config) if args.config else None
+    try:
+        cfg = LocalizerConfig.from_args(args, base=base, map_path=args.map)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    if args.names_file and not args.images:
+        raise CliError("--list goes with --images")
+    cameras = read_cameras_csv(args.cameras) if args.cameras else None
+    localizer = Localizer(cfg)
+    if args.images:
+        frames = image_folder_frames(args.images, args.names_file)
+        sequence = args.sequence or localizer.needs_tracks
+    elif args.video:
+        frames, sequence = video_frames(args.video), True
+    else:
+        frames, sequence = bag_frames(args.bag, args.topic), True
+    log.info("registering with method %s (%s features), %s, map %s", cfg.method, cfg.feature_kind,
+             "as a sequence" if sequence else "as independent photos", args.map)
+    with PoseLogWriter(args.out, overwrite=args.overwrite) as writer:
+        try:
+            rows = register_frames(localizer, frames, cameras, sequence=sequence, writer=writer)
+        except ValueError as exc:  # SequenceRequiredError and config problems found on the first frame
+            raise CliError(str(exc)) from None
+    n = sum(r.registered for r in rows)
+    print(f"registered {n}/{len(rows)} frames -> {args.out}")
+    return 0

@@ -1,0 +1,147 @@
+"""Register one frame against a map: features -> retrieval (top K) -> matching against each
+retrieved database image -> 2D-3D correspondences -> PnP RANSAC -> pose with covariance.
+
+``Localizer`` knows nothing of ROS or files: the CLI (``egoreg register``) and the node feed it
+frames. It is a small class over the map, a feature extractor, a matcher and pycolmap.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .cameras import CameraPose
+from .config import LocalizerConfig
+from .features import get_extractor
+from .map.format import LocalizationMap, MapError
+from .matchers import QueryFrame, matcher_class
+from .pose import estimate_absolute_pose
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class PoseResult:
+    """Outcome of registering one frame.
+
+    qvec, tvec: world-to-camera pose (cam_from_world), as in cameras.csv; None if not registered.
+    covariance: 6x6 covariance of cam_from_world exactly as pycolmap returns it (rotation
+        tangent first, then translation; for unit keypoint noise), None if not registered.
+    """
+    success: bool
+    reason: str = ""
+    qvec: np.ndarray | None = None
+    tvec: np.ndarray | None = None
+    covariance: np.ndarray | None = None
+    num_inliers: int = 0
+    num_matches: int = 0
+    camera: CameraPose | None = None
+    retrieved: list = field(default_factory=list)
+    timings: dict = field(default_factory=dict)
+
+    @property
+    def time_s(self) -> float:
+        return float(self.timings.get("total", 0.0))
+
+
+def matcher_from_config(cfg: LocalizerConfig):
+    """The configured matcher, given the config values its options name."""
+    cls = matcher_class(cfg.method)
+    available = {"ratio": cfg.ratio, "embedding_dim": cfg.embedding_dim,
+                 "roi_scale": cfg.context_roi_scale, "features": cfg.feature_kind,
+                 "num_threads": cfg.num_threads}
+    return cls(**{k: v for k, v in available.items() if k in cls.default_conf})
+
+
+def extractor_from_config(cfg: LocalizerConfig):
+    kind = cfg.feature_kind
+    if kind == "sift":
+        return get_extractor("sift", max_keypoints=cfg.sift_max_keypoints)
+    return get_extractor(kind, max_keypoints=cfg.xfeat_max_keypoints, max_image_size=cfg.xfeat_max_size,
+                         num_threads=cfg.num_threads)
+
+
+class Localizer:
+    def __init__(self, config: LocalizerConfig, map: LocalizationMap | None = None):
+        self.config = config.validate()
+        if map is None:
+            if not config.map_path:
+                raise MapError("no map given (map_path is empty)")
+            map = LocalizationMap(config.map_path)
+        self.map = map
+        self.kind = config.feature_kind
+        if self.kind not in map.feature_kinds:
+            raise MapError(f"{map.path}: method {config.method!r} needs {self.kind} features, the map has "
+                           f"{', '.join(map.feature_kinds)}; rebuild with `egoreg map build --features sift,{self.kind}`")
+        self.retrieval = map.retrieval(self.kind)
+        self.extractor = extractor_from_config(config)
+        self.matcher = matcher_from_config(config)
+
+    @property
+    def needs_tracks(self) -> bool:
+        return bool(self.matcher.needs_tracks)
+
+    def localize(self, image: np.ndarray, camera: CameraPose, window=None, name: str = "",
+                 intrinsics_known: bool = True) -> PoseResult:
+        """Register one 8-bit grey frame. ``camera`` gives the intrinsics (its pose is ignored);
+        with ``intrinsics_known=False`` its focal length is a guess that PnP estimates.
+        ``window``: a SlidingWindow (snapshot) holding this frame as its newest, for sp_temp."""
+        cfg = self.config
+        t = {}
+        t0 = time.perf_counter()
+        feats = self.extractor.extract(image)
+        t["features"] = time.perf_counter() - t0
+        if len(feats) < 4:
+            return PoseResult(False, f"too few keypoints ({len(feats)})", timings=_total(t, t0))
+        tracks = None
+        if self.matcher.needs_tracks and window is not None:
+            t1 = time.perf_counter()
+            tracks = window.track(feats.keypoints)
+            t["tracking"] = time.perf_counter() - t1
+        query = QueryFrame(image=image, features=feats, tracks=tracks, name=name)
+        self.matcher.check_query(query)
+
+        t1 = time.perf_counter()
+        top, _ = self.retrieval.query(feats.descriptors, cfg.retrieval_top_k)
+        t["retrieval"] = time.perf_counter() - t1
+
+        t1 = time.perf_counter()
+        q_idx, p_ids, retrieved = [], [], []
+        for i in top:
+            db = self.map.db_image(int(i), self.kind)
+            retrieved.append(db.name)
+            m = self.matcher.match(query, db)
+            if len(m) == 0:
+                continue
+            pid = db.point3D_ids[m[:, 1]]
+            ok = pid >= 0
+            q_idx.append(m[ok, 0])
+            p_ids.append(pid[ok])
+        t["matching"] = time.perf_counter() - t1
+        if not q_idx:
+            return PoseResult(False, "no 2D-3D matches", retrieved=retrieved, timings=_total(t, t0))
+        pairs = np.unique(np.stack([np.concatenate(q_idx), np.concatenate(p_ids)], axis=1), axis=0)
+        n_matches = len(pairs)
+        if n_matches < max(4, cfg.min_inliers):
+            return PoseResult(False, f"too few 2D-3D matches ({n_matches} < {max(4, cfg.min_inliers)})",
+                              num_matches=n_matches, retrieved=retrieved, timings=_total(t, t0))
+        t1 = time.perf_counter()
+        est = estimate_absolute_pose(feats.keypoints[pairs[:, 0]], self.map.xyz(pairs[:, 1]), camera,
+                                     max_error_px=cfg.ransac_max_error_px, estimate_focal=not intrinsics_known)
+        t["pose"] = time.perf_counter() - t1
+        if est is None:
+            return PoseResult(False, "PnP RANSAC found no pose", num_matches=n_matches,
+                              retrieved=retrieved, timings=_total(t, t0))
+        if est.num_inliers < cfg.min_inliers:
+            return PoseResult(False, f"too few inliers ({est.num_inliers} < {cfg.min_inliers})",
+                              num_inliers=est.num_inliers, num_matches=n_matches, retrieved=retrieved,
+                              timings=_total(t, t0))
+        return PoseResult(True, "", est.qvec, est.tvec, est.covariance, est.num_inliers, n_matches,
+                          est.camera, retrieved, _total(t, t0))
+
+
+def _total(t: dict, t0: float) -> dict:
+    t["total"] = time.perf_counter() - t0
+    return t

@@ -1,0 +1,113 @@
+"""poses.csv: the registration log.
+
+Columns: the cameras.csv columns (``name,width,height,fx,fy,cx,cy,qw,qx,qy,qz,tx,ty,tz``,
+world-to-camera, OpenCV pixel convention), then ``inliers``, ``time_s``, the 6x6 covariance
+``cov_0_0 .. cov_5_5`` (row-major, of cam_from_world as pycolmap returns it: rotation
+tangent (rad) first, then translation; for unit keypoint noise), then ``matches`` and
+``status`` (``ok``, ``failed: <why>``, ``pruned: <why>``, ``skipped: <why>``).
+A frame that does not register has its pose and covariance cells empty: never a
+fabricated pose. Rows are flushed (and fsynced) as they are written, so an interrupted
+run keeps every pose already computed.
+"""
+from __future__ import annotations
+
+import csv
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .cameras import CAMERA_COLUMNS, CameraPose, CamerasFileError
+from .io_utils import InputError
+
+COV_COLUMNS = [f"cov_{i}_{j}" for i in range(6) for j in range(6)]
+POSE_COLUMNS = CAMERA_COLUMNS + ["inliers", "time_s"] + COV_COLUMNS + ["matches", "status"]
+
+
+@dataclass
+class PoseRow:
+    name: str
+    camera: CameraPose | None      # intrinsics (+ pose if registered)
+    registered: bool
+    inliers: int = 0
+    time_s: float = 0.0
+    covariance: np.ndarray | None = None
+    matches: int = 0
+    status: str = ""
+
+
+class PoseLogWriter:
+    """Append rows to poses.csv as they are produced."""
+
+    def __init__(self, path, overwrite: bool = False):
+        self.path = Path(path)
+        if self.path.exists() and not overwrite:
+            raise InputError(f"{self.path} exists (use --overwrite to replace it)")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._f = open(self.path, "w", newline="")
+        self._w = csv.writer(self._f)
+        self._w.writerow(POSE_COLUMNS)
+        self._sync()
+
+    def _sync(self) -> None:
+        self._f.flush()
+        os.fsync(self._f.fileno())
+
+    def write(self, row: PoseRow) -> None:
+        c = row.camera
+        intr = [c.width, c.height, c.fx, c.fy, c.cx, c.cy] if c is not None else [""] * 6
+        pose = [*map(float, c.qvec), *map(float, c.tvec)] if (row.registered and c is not None) else [""] * 7
+        cov = ([repr(float(v)) for v in np.asarray(row.covariance).ravel()]
+               if row.registered and row.covariance is not None else [""] * 36)
+        status = row.status or ("ok" if row.registered else "failed")
+        self._w.writerow([row.name, *intr, *[repr(v) if isinstance(v, float) else v for v in pose],
+                          int(row.inliers), f"{row.time_s:.4f}", *cov, int(row.matches), status])
+        self._sync()
+
+    def close(self) -> None:
+        if not self._f.closed:
+            self._sync()
+            self._f.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def read_poses_csv(path) -> dict[str, PoseRow]:
+    """Read a poses.csv; a row is registered when its pose cells are filled (and its status,
+    if the column exists, is ok)."""
+    path = Path(path)
+    if not path.is_file():
+        raise CamerasFileError(f"poses file not found: {path}")
+    out: dict[str, PoseRow] = {}
+    with open(path, newline="") as f:
+        r = csv.DictReader(f)
+        if not r.fieldnames or "name" not in r.fieldnames:
+            raise CamerasFileError(f"{path}: not a poses/cameras CSV (no 'name' column)")
+        missing = [c for c in ("qw", "qx", "qy", "qz", "tx", "ty", "tz") if c not in r.fieldnames]
+        if missing:
+            raise CamerasFileError(f"{path}: missing columns {missing}")
+        for line, row in enumerate(r, start=2):
+            try:
+                registered = all((row.get(k) or "").strip() for k in ("qw", "qx", "qy", "qz", "tx", "ty", "tz"))
+                if "status" in row and row["status"] is not None and row["status"].strip():
+                    registered = registered and row["status"].strip() == "ok"
+                cam = None
+                if registered:
+                    g = lambda k, d=0.0: float(row[k]) if (row.get(k) or "").strip() else d  # noqa: E731
+                    cam = CameraPose(row["name"], int(g("width")), int(g("height")), g("fx"), g("fy"),
+                                     g("cx"), g("cy"), np.array([g(k) for k in ("qw", "qx", "qy", "qz")]),
+                                     np.array([g(k) for k in ("tx", "ty", "tz")]))
+                cov = None
+                if registered and all((row.get(k) or "").strip() for k in COV_COLUMNS):
+                    cov = np.array([float(row[k]) for k in COV_COLUMNS]).reshape(6, 6)
+                out[row["name"]] = PoseRow(row["name"], cam, registered,
+                                           int(float(row.get("inliers") or 0)), float(row.get("time_s") or 0),
+                                           cov, int(float(row.get("matches") or 0)), (row.get("status") or "").strip())
+            except (TypeError, ValueError) as exc:
+                raise CamerasFileError(f"{path}:{line}: cannot read row ({exc})") from None
+    return out

@@ -1,0 +1,94 @@
+"""Offline registration of a stream of query frames (what ``egoreg register`` and the
+benchmarks run): intrinsics per frame, the egocentric front end for sequences (pruning +
+K+1 window), the Localizer, one poses.csv row per frame.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from typing import Callable, Iterable
+
+from .cameras import CameraPose
+from .localizer import Localizer, PoseResult
+from .matchers import SequenceRequiredError
+from .poses_csv import PoseLogWriter, PoseRow
+from .sources import Frame
+
+log = logging.getLogger(__name__)
+
+
+def guess_intrinsics(name: str, width: int, height: int) -> CameraPose:
+    """A pinhole guess (focal 1.2 x the longer side, centred) for frames without calibration;
+    PnP then estimates the focal length."""
+    f = 1.2 * max(width, height)
+    return CameraPose(name, width, height, f, f, (width - 1) / 2.0, (height - 1) / 2.0)
+
+
+def register_frames(localizer: Localizer, frames: Iterable[Frame], cameras: dict | None = None,
+                    sequence: bool = False, writer: PoseLogWriter | None = None,
+                    on_row: Callable[[PoseRow, PoseResult | None], None] | None = None) -> list[PoseRow]:
+    """Register every frame; returns the rows (also written to ``writer`` as they come).
+
+    sequence: the frames are consecutive video frames: the front end prunes unstable ones
+    and keeps the K+1 window that the temporal matcher (sp_temp) tracks through. Otherwise
+    they are independent photos (no pruning, no window; sp_temp is refused).
+    """
+    cfg = localizer.config
+    if localizer.needs_tracks and not sequence:
+        raise SequenceRequiredError(
+            f"method {cfg.method!r} needs a sequence of consecutive frames (its temporal term tracks "
+            "keypoints through the previous frames): give a video, a bag, or --sequence for an image folder")
+    frontend = None
+    if sequence:
+        from .frontend import FrontEnd
+        frontend = FrontEnd(cfg)
+    rows = []
+    n_ok = 0
+    t_start = time.perf_counter()
+    for i, fr in enumerate(frames):
+        row, res = _register_one(localizer, fr, cameras, frontend)
+        rows.append(row)
+        n_ok += row.registered
+        if writer is not None:
+            writer.write(row)
+        if on_row is not None:
+            on_row(row, res)
+        level = logging.INFO if (i + 1) % 10 == 0 or i < 3 else logging.DEBUG
+        log.log(level, "frame %d %s: %s%s (%.2f s) - %d registered so far, %.1f s elapsed", i + 1, fr.name,
+                row.status, f", {row.inliers} inliers" if row.registered else "", row.time_s, n_ok,
+                time.perf_counter() - t_start)
+    return rows
+
+
+def _register_one(localizer: Localizer, fr: Frame, cameras, frontend) -> tuple[PoseRow, PoseResult | None]:
+    if fr.image is None:
+        log.warning("skipping frame %s: %s", fr.name, fr.error)
+        if frontend is not None:
+            frontend.reset()
+        return PoseRow(fr.name, None, False, status=f"skipped: {fr.error}"), None
+    h, w = fr.image.shape[:2]
+    known = True
+    if cameras is not None:
+        cam = cameras.get(fr.name)
+        if cam is None:
+            return PoseRow(fr.name, None, False, status="skipped: no intrinsics for this frame in the cameras file"), None
+    elif fr.camera is not None:
+        cam = fr.camera
+    else:
+        cam, known = guess_intrinsics(fr.name, w, h), False
+    if (cam.width, cam.height) != (w, h):
+        return PoseRow(fr.name, None, False, status=f"skipped: image is {w}x{h}, intrinsics are for "
+                                                    f"{cam.width}x{cam.height}"), None
+    window = None
+    if frontend is not None:
+        state = frontend.push(fr.image, fr.stamp)
+        if not state.keep:
+            return PoseRow(fr.name, cam, False, status=f"pruned: {state.reason}"), None
+        if localizer.needs_tracks:
+            window = frontend.snapshot()
+    res = localizer.localize(fr.image, cam, window=window, name=fr.name, intrinsics_known=known)
+    if not res.success:
+        return PoseRow(fr.name, cam, False, res.num_inliers, res.time_s, None, res.num_matches,
+                       f"failed: {res.reason}"), res
+    est_cam = (res.camera or cam).with_pose(res.qvec, res.tvec)
+    return PoseRow(fr.name, est_cam, True, res.num_inliers, res.time_s, res.covariance, res.num_matches, "ok"), res

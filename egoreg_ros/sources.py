@@ -1,0 +1,66 @@
+"""Query frame sources for offline registration: an image folder, a video file, a rosbag2.
+
+Each yields :class:`Frame` in order. An unreadable frame is yielded with ``image=None`` and
+an ``error`` saying why, so that the caller logs it and writes a row for it instead of
+stopping or fabricating anything.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from .cameras import CameraPose
+from .io_utils import InputError, list_images, read_gray
+
+
+@dataclass
+class Frame:
+    name: str
+    stamp: float                      # seconds
+    image: np.ndarray | None          # 8-bit grey; None when unreadable (see error)
+    error: str = ""
+    camera: CameraPose | None = None  # intrinsics carried by the source (a bag's CameraInfo)
+
+
+def image_folder_frames(folder, names_file=None, rate_hz: float = 30.0) -> Iterator[Frame]:
+    folder = Path(folder)
+    names = list_images(folder, names_file)
+    for i, n in enumerate(names):
+        try:
+            img = read_gray(folder / n)
+            yield Frame(n, i / rate_hz, img)
+        except InputError as exc:
+            yield Frame(n, i / rate_hz, None, str(exc))
+
+
+def video_frames(path) -> Iterator[Frame]:
+    import cv2
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"video not found: {path}")
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        raise InputError(f"cannot open video (unsupported or corrupt): {path}")
+    fps = cap.get(cv2.CAP_PROP_FPS) or 30.0
+    i = 0
+    try:
+        while True:
+            ok, img = cap.read()
+            if not ok:
+                break
+            gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
+            yield Frame(f"{i:06d}", i / fps, gray)
+            i += 1
+    finally:
+        cap.release()
+    if i == 0:
+        raise InputError(f"no frames could be read from {path}")
+
+
+def bag_frames(path, topic: str | None = None) -> Iterator[Frame]:
+    from .bag import iter_bag_frames
+    for stamp_ns, gray, cam, name, error in iter_bag_frames(path, topic):
+        yield Frame(name, stamp_ns * 1e-9, gray, error or "", cam)
