@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import replace
 from typing import Callable, Iterable
 
 from .cameras import CameraPose
@@ -24,11 +25,25 @@ def guess_intrinsics(name: str, width: int, height: int) -> CameraPose:
     return CameraPose(name, width, height, f, f, (width - 1) / 2.0, (height - 1) / 2.0)
 
 
-def register_frames(localizer: Localizer, frames: Iterable[Frame], cameras: dict | None = None,
+def intrinsics_lookup(cameras: dict | None) -> Callable[[str], CameraPose | None] | None:
+    """name -> intrinsics from a cameras file; a file with a single row (a calibrated rig)
+    applies to every frame."""
+    if cameras is None:
+        return None
+    if len(cameras) == 1:
+        only = next(iter(cameras.values()))
+        return lambda name: replace(only, name=name)
+    return cameras.get
+
+
+def register_frames(localizer: Localizer, frames: Iterable[Frame],
+                    intrinsics: Callable[[str], CameraPose | None] | None = None,
                     sequence: bool = False, writer: PoseLogWriter | None = None,
                     on_row: Callable[[PoseRow, PoseResult | None], None] | None = None) -> list[PoseRow]:
     """Register every frame; returns the rows (also written to ``writer`` as they come).
 
+    intrinsics: name -> intrinsics (``intrinsics_lookup``); None: the frame's own (a bag's
+    CameraInfo) or a guess that PnP refines.
     sequence: the frames are consecutive video frames: the front end prunes unstable ones
     and keeps the K+1 window that the temporal matcher (sp_temp) tracks through. Otherwise
     they are independent photos (no pruning, no window; sp_temp is refused).
@@ -46,7 +61,7 @@ def register_frames(localizer: Localizer, frames: Iterable[Frame], cameras: dict
     n_ok = 0
     t_start = time.perf_counter()
     for i, fr in enumerate(frames):
-        row, res = _register_one(localizer, fr, cameras, frontend)
+        row, res = _register_one(localizer, fr, intrinsics, frontend)
         rows.append(row)
         n_ok += row.registered
         if writer is not None:
@@ -60,7 +75,7 @@ def register_frames(localizer: Localizer, frames: Iterable[Frame], cameras: dict
     return rows
 
 
-def _register_one(localizer: Localizer, fr: Frame, cameras, frontend) -> tuple[PoseRow, PoseResult | None]:
+def _register_one(localizer: Localizer, fr: Frame, intrinsics, frontend) -> tuple[PoseRow, PoseResult | None]:
     if fr.image is None:
         log.warning("skipping frame %s: %s", fr.name, fr.error)
         if frontend is not None:
@@ -68,8 +83,8 @@ def _register_one(localizer: Localizer, fr: Frame, cameras, frontend) -> tuple[P
         return PoseRow(fr.name, None, False, status=f"skipped: {fr.error}"), None
     h, w = fr.image.shape[:2]
     known = True
-    if cameras is not None:
-        cam = cameras.get(fr.name)
+    if intrinsics is not None:
+        cam = intrinsics(fr.name)
         if cam is None:
             return PoseRow(fr.name, None, False, status="skipped: no intrinsics for this frame in the cameras file"), None
     elif fr.camera is not None:

@@ -21,8 +21,9 @@ def register(sub) -> None:
     src.add_argument("--bag", help="rosbag2 recording (mcap or sqlite3; a sequence)")
     p.add_argument("--list", dest="names_file", help="with --images: text file of image names to register")
     p.add_argument("--topic", help="with --bag: image topic (default: /camera/image_raw or the only image topic)")
-    p.add_argument("--cameras", help="cameras.csv with the query intrinsics (else: a bag's CameraInfo, "
-                                     "or a guess whose focal length PnP estimates)")
+    p.add_argument("--cameras", help="cameras.csv with the query intrinsics, by frame name (a file with a "
+                                     "single row applies to every frame); else a bag's CameraInfo, or a "
+                                     "guess whose focal length PnP estimates")
     p.add_argument("--sequence", action="store_true",
                    help="with --images: the images are consecutive video frames (pruning + KLT window); "
                         "implied for --video, --bag and by --method sp_temp")
@@ -37,7 +38,8 @@ def run(args) -> int:
     from ..cameras import read_cameras_csv
     from ..localizer import Localizer
     from ..poses_csv import PoseLogWriter
-    from ..registration import register_frames
+    from ..registration import intrinsics_lookup, register_frames
+    from ..io_utils import list_images
     from ..sources import bag_frames, image_folder_frames, video_frames
 
     base = LocalizerConfig.from_yaml(args.config) if args.config else None
@@ -48,6 +50,13 @@ def run(args) -> int:
     if args.names_file and not args.images:
         raise CliError("--list goes with --images")
     cameras = read_cameras_csv(args.cameras) if args.cameras else None
+    if args.images:
+        names = list_images(args.images, args.names_file)
+        if cameras is not None and len(cameras) > 1:
+            missing = [n for n in names if n not in cameras]
+            if missing:
+                raise CliError(f"{args.cameras}: no intrinsics for {len(missing)} of the {len(names)} query "
+                               f"image(s): {', '.join(missing[:5])}")
     localizer = Localizer(cfg)
     if args.images:
         frames = image_folder_frames(args.images, args.names_file)
@@ -60,7 +69,8 @@ def run(args) -> int:
              "as a sequence" if sequence else "as independent photos", args.map)
     with PoseLogWriter(args.out, overwrite=args.overwrite) as writer:
         try:
-            rows = register_frames(localizer, frames, cameras, sequence=sequence, writer=writer)
+            rows = register_frames(localizer, frames, intrinsics_lookup(cameras), sequence=sequence,
+                                   writer=writer)
         except ValueError as exc:  # SequenceRequiredError and config problems found on the first frame
             raise CliError(str(exc)) from None
     n = sum(r.registered for r in rows)
