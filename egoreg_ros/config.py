@@ -49,12 +49,17 @@ class LocalizerConfig:
                           "instead of raw images.", cli=False)
     camera_info_topic: str = _f("/camera/camera_info", "sensor_msgs/CameraInfo topic.", cli=False)
     map_frame_id: str = _f("map", "frame_id of published poses (the map's frame).", cli=False)
-    max_registration_rate: float = _f(10.0, "Upper bound on registrations per second (Hz).", cli=False)
+    max_registration_rate: float = _f(10.0, "Upper bound on registrations per second (Hz; 0: no limit).",
+                                       cli=False)
     camera_fx: float = _f(0.0, "Intrinsics from parameters (used when > 0 instead of CameraInfo).", cli=False)
-    camera_fy: float = _f(0.0, "See camera_fx.", cli=False)
-    camera_cx: float = _f(0.0, "See camera_fx (OpenCV pixel convention).", cli=False)
-    camera_cy: float = _f(0.0, "See camera_fx (OpenCV pixel convention).", cli=False)
+    camera_fy: float = _f(0.0, "Focal length y for camera_fx intrinsics (0: same as camera_fx).", cli=False)
+    camera_cx: float = _f(0.0, "Principal point x for camera_fx intrinsics, OpenCV pixel convention "
+                          "(0: the image centre).", cli=False)
+    camera_cy: float = _f(0.0, "Principal point y for camera_fx intrinsics, OpenCV pixel convention "
+                          "(0: the image centre).", cli=False)
     path_max_length: int = _f(1000, "Poses kept in the published nav_msgs/Path.", cli=False)
+    keypoint_noise_px: float = _f(1.0, "Assumed keypoint noise (pixels, 1 sigma) that scales the published "
+                                  "pose covariance (pycolmap's is for unit noise).", cli=False)
 
     def validate(self) -> "LocalizerConfig":
         if self.method not in METHODS:
@@ -65,6 +70,10 @@ class LocalizerConfig:
             raise ValueError("retrieval_top_k, window_length and embedding_dim must be >= 1")
         if not (0.0 < self.ratio <= 1.0):
             raise ValueError("ratio must be in (0, 1]")
+        if not self.keypoint_noise_px > 0:
+            raise ValueError("keypoint_noise_px must be > 0")
+        if self.max_registration_rate < 0 or self.path_max_length < 1:
+            raise ValueError("max_registration_rate must be >= 0 and path_max_length >= 1")
         return self
 
     @property

@@ -1,0 +1,64 @@
+# Parameters of the egoreg_localizer node (ROS 2 params file).
+#   ros2 run egoreg_ros localizer --ros-args --params-file config/localizer.yaml
+# Each value is the default of egoreg_ros.config.LocalizerConfig (a test keeps them equal);
+# set map_path to the map folder made by `egoreg map build`.
+egoreg_localizer:
+  ros__parameters:
+    # Localization map folder (made by `egoreg map build`).
+    map_path: ""
+    # Matcher: sift (baseline), torki, eq4, sp, sp_temp (the paper's full method), xfeat,
+    # xfeat_lg.
+    method: "sift"
+    # Feature family for the embedding variants (sift or xfeat); empty: the method's own (sift for
+    # the paper's variants).
+    features: ""
+    # Number of database images retrieved per frame (paper: 25).
+    retrieval_top_k: 25
+    # Lowe ratio-test threshold.
+    ratio: 0.8
+    # Dimension of the joint Laplacian embedding (paper: 60).
+    embedding_dim: 60
+    # Context-descriptor RoI scale factor (side = 24 x scale x keypoint scale; paper: 1).
+    context_roi_scale: 1.0
+    # K: previous frames in the sliding window for the temporal term (window holds K+1 frames;
+    # paper: up to 20).
+    window_length: 5
+    # Maximum SIFT keypoints per query frame.
+    sift_max_keypoints: 4000
+    # Maximum XFeat keypoints per image.
+    xfeat_max_keypoints: 4096
+    # Longer image side fed to XFeat (input resolution).
+    xfeat_max_size: 640
+    # Torch CPU threads for learned features (leave a core for tracking).
+    num_threads: 1
+    # Minimum PnP inliers to accept a pose.
+    min_inliers: 12
+    # PnP RANSAC reprojection threshold (pixels).
+    ransac_max_error_px: 8.0
+    # Drop unstable frames (fast head turns, blur) before matching.
+    pruning_enabled: true
+    # Pruning classifier weights (.npz); empty: the shipped default.
+    pruning_model: ""
+    # sensor_msgs/Image topic.
+    image_topic: "/camera/image_raw"
+    # Subscribe to <image_topic>/compressed (sensor_msgs/CompressedImage) instead of raw images.
+    compressed: false
+    # sensor_msgs/CameraInfo topic.
+    camera_info_topic: "/camera/camera_info"
+    # frame_id of published poses (the map's frame).
+    map_frame_id: "map"
+    # Upper bound on registrations per second (Hz; 0: no limit).
+    max_registration_rate: 10.0
+    # Intrinsics from parameters (used when > 0 instead of CameraInfo).
+    camera_fx: 0.0
+    # Focal length y for camera_fx intrinsics (0: same as camera_fx).
+    camera_fy: 0.0
+    # Principal point x for camera_fx intrinsics, OpenCV pixel convention (0: the image centre).
+    camera_cx: 0.0
+    # Principal point y for camera_fx intrinsics, OpenCV pixel convention (0: the image centre).
+    camera_cy: 0.0
+    # Poses kept in the published nav_msgs/Path.
+    path_max_length: 1000
+    # Assumed keypoint noise (pixels, 1 sigma) that scales the published pose covariance
+    # (pycolmap's is for unit noise).
+    keypoint_noise_px: 1.0

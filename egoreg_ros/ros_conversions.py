@@ -1,0 +1,69 @@
+"""Building the ROS messages the node publishes (rclpy message types, imported on use).
+
+Decoding incoming messages is not here: :mod:`egoreg_ros.image_codec` and
+:mod:`egoreg_ros.camera_info` read rclpy and rosbags messages alike, with no ROS import.
+The pose and its covariance follow :mod:`egoreg_ros.pose_covariance`: the camera optical
+frame's pose in the map (x right, y down, z forward), covariance in ROS order with the
+rotation error about the map-frame axes.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .pose_covariance import PYCOLMAP_LOSS_SCALE_PX, published_pose_covariance, world_pose
+
+# Published when pycolmap gave a pose but no covariance: a variance this large means "unknown".
+UNKNOWN_VARIANCE = 1e6
+
+
+def time_msg(stamp_ns: int):
+    from builtin_interfaces.msg import Time
+    return Time(sec=int(stamp_ns // 10**9), nanosec=int(stamp_ns % 10**9))
+
+
+def pose_covariance_row_major(result, keypoint_noise_px: float,
+                              loss_scale_px: float = PYCOLMAP_LOSS_SCALE_PX) -> list[float]:
+    """The 36 covariance values published for ``result`` (a successful PoseResult)."""
+    if result.covariance is None or not np.all(np.isfinite(result.covariance)):
+        return list(np.diag(np.full(6, UNKNOWN_VARIANCE)).reshape(-1))
+    cov = published_pose_covariance(result.qvec, result.tvec, result.covariance, keypoint_noise_px, loss_scale_px)
+    return [float(v) for v in cov.reshape(-1)]
+
+
+def pose_msg(result, stamp_ns: int, frame_id: str, keypoint_noise_px: float = 1.0,
+             loss_scale_px: float = PYCOLMAP_LOSS_SCALE_PX):
+    """A successful PoseResult (cam_from_world) -> ``geometry_msgs/PoseWithCovarianceStamped``."""
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    msg = PoseWithCovarianceStamped()
+    msg.header.stamp = time_msg(stamp_ns)
+    msg.header.frame_id = frame_id
+    center, q = world_pose(result.qvec, result.tvec)
+    p, o = msg.pose.pose.position, msg.pose.pose.orientation
+    p.x, p.y, p.z = (float(v) for v in center)
+    o.w, o.x, o.y, o.z = (float(v) for v in q)
+    msg.pose.covariance = pose_covariance_row_major(result, keypoint_noise_px, loss_scale_px)
+    return msg
+
+
+def pose_stamped(pose_with_cov):
+    """The PoseStamped (for nav_msgs/Path) of a PoseWithCovarianceStamped."""
+    from geometry_msgs.msg import PoseStamped
+    ps = PoseStamped()
+    ps.header = pose_with_cov.header
+    ps.pose = pose_with_cov.pose.pose
+    return ps
+
+
+def diagnostic_array(report, stamp, name: str, hardware_id: str):
+    """A :class:`~egoreg_ros.localizer_status.StatusReport` -> ``diagnostic_msgs/DiagnosticArray``."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    arr = DiagnosticArray()
+    arr.header.stamp = stamp
+    status = DiagnosticStatus()
+    status.level = bytes([report.level])
+    status.name = name
+    status.message = report.message
+    status.hardware_id = hardware_id
+    status.values = [KeyValue(key=k, value=v) for k, v in report.values]
+    arr.status = [status]
+    return arr

@@ -1,0 +1,332 @@
+"""Helpers for tests with real DDS traffic: isolated domains, node and bag-play subprocesses, and an
+AR-app-like subscriber that collects ``~/pose`` and ``/ground_truth``.
+
+Every DDS test gets its own ROS_DOMAIN_ID (:func:`allocate_domain_id`) and discovery limited
+to this machine (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST), so parallel runs never hear each
+other and no traffic leaves the loopback. Child processes run ``sys.executable`` with an
+explicit environment: the ros-jazzy wheels' bootstrapper re-executes the interpreter once to
+set LD_LIBRARY_PATH and marks the environment (_ROS_WHEELS_BOOTSTRAP_COMPLETE); children
+inherit both, so they do not re-execute, and their pid is the interpreter that runs the node
+(signals reach it directly).
+
+An end-to-end replay test is a few lines on top::
+
+    run = run_replay(bag, {"map_path": str(map_dir), "method": "sift"}, domain)
+    errors = match_ground_truth(run.poses, run.ground_truth)
+"""
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+FAKE_NODE = Path(__file__).resolve().parent / "fake_localizer_node.py"
+NODE_NAME = "egoreg_localizer"
+_used_domains: set[int] = set()
+
+
+def allocate_domain_id() -> int:
+    """A ROS_DOMAIN_ID in 1..200 not used before by this process (random: parallel workers differ)."""
+    rng = random.Random(os.getpid() * 7919 + time.monotonic_ns())
+    while True:
+        d = rng.randint(1, 200)
+        if d not in _used_domains:
+            _used_domains.add(d)
+            return d
+
+
+def ros_env(domain_id: int, **extra) -> dict:
+    env = dict(os.environ)
+    env.update({
+        "ROS_DOMAIN_ID": str(domain_id),
+        "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+        "PYTHONPATH": os.pathsep.join([str(REPO)] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]),
+        "PYTHONUNBUFFERED": "1",
+        "RCUTILS_COLORIZED_OUTPUT": "0",
+        "RCUTILS_LOGGING_BUFFERED_STREAM": "0",
+    })
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    env.update({k: str(v) for k, v in extra.items()})
+    return env
+
+
+class RosProcess:
+    """A child process whose stdout/stderr go to files (no pipe can fill up and block it)."""
+
+    def __init__(self, args: list[str], env: dict, name: str):
+        self.name = name
+        self._dir = tempfile.mkdtemp(prefix=f"egoreg-{name}-")
+        self._out = open(os.path.join(self._dir, "stdout"), "w+")
+        self._err = open(os.path.join(self._dir, "stderr"), "w+")
+        self.proc = subprocess.Popen(args, env=env, stdout=self._out, stderr=self._err, stdin=subprocess.DEVNULL,
+                                     cwd=str(REPO))
+
+    def poll(self):
+        return self.proc.poll()
+
+    def wait(self, timeout: float) -> int:
+        return self.proc.wait(timeout)
+
+    def stop(self, sig: int = signal.SIGINT, timeout: float = 20.0) -> int:
+        """Send ``sig`` and wait; kill after ``timeout`` (then the test sees -9)."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        return self.proc.returncode
+
+    @property
+    def stdout(self) -> str:
+        self._out.flush()
+        return Path(self._out.name).read_text()
+
+    @property
+    def stderr(self) -> str:
+        self._err.flush()
+        return Path(self._err.name).read_text()
+
+    def log(self) -> str:
+        return f"--- {self.name} stdout\n{self.stdout}\n--- {self.name} stderr\n{self.stderr}"
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(5)
+        self._out.close()
+        self._err.close()
+
+
+def ros_param_args(params: dict) -> list[str]:
+    args = []
+    for k, v in params.items():
+        if isinstance(v, bool):
+            v = "true" if v else "false"
+        args += ["-p", f"{k}:={v}"]
+    return args
+
+
+def start_node(domain_id: int, params: dict, *, fake: bool = False, env: dict | None = None,
+               params_file: str | None = None) -> RosProcess:
+    """The localizer node (the real one, or with the test doubles of fake_localizer_node.py)."""
+    cmd = [sys.executable, str(FAKE_NODE)] if fake else [sys.executable, "-m", "egoreg_ros.node"]
+    cmd += ["--ros-args"] + (["--params-file", params_file] if params_file else []) + ros_param_args(params)
+    return RosProcess(cmd, ros_env(domain_id, **(env or {})), "node")
+
+
+def start_bag_play(domain_id: int, bag, *, rate: float = 1.0, wait_for_subscribers: int = 1,
+                   wait_timeout: float = 15.0, restamp: bool = False, topics=None) -> RosProcess:
+    cmd = [sys.executable, "-m", "egoreg_ros", "bag", "play", str(bag), "--rate", str(rate),
+           "--wait-for-subscribers", str(wait_for_subscribers), "--wait-timeout", str(wait_timeout)]
+    if restamp:
+        cmd.append("--restamp")
+    if topics:
+        cmd += ["--topics", *topics]
+    return RosProcess(cmd, ros_env(domain_id), "bag-play")
+
+
+# ----------------------------------------------------------------------- the AR-app stand-in
+@dataclass
+class ReceivedPose:
+    stamp_ns: int
+    received_ns: int        # wall clock at reception
+    frame_id: str
+    position: np.ndarray
+    qvec: np.ndarray        # (qw, qx, qy, qz), world_from_cam
+    covariance: np.ndarray  # 6x6
+
+
+@dataclass
+class ReceivedDiagnostics:
+    level: int
+    message: str
+    values: dict
+
+
+class PoseCollector:
+    """Subscribes like an AR app: ~/pose (reliable), ~/path, /diagnostics, /ground_truth."""
+
+    def __init__(self, domain_id: int, node_name: str = NODE_NAME):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+        from nav_msgs.msg import Path as PathMsg
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node("ar_app_stand_in", context=self.context)
+        self.lock = threading.Lock()
+        self.poses: list[ReceivedPose] = []
+        self.ground_truth: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.diagnostics: list[ReceivedDiagnostics] = []
+        self.path_lengths: list[int] = []
+        self.pose_topic = f"/{node_name}/pose"
+        reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.node.create_subscription(PoseWithCovarianceStamped, self.pose_topic, self._on_pose, reliable)
+        self.node.create_subscription(PathMsg, f"/{node_name}/path", self._on_path, latched)
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, reliable)
+        self.node.create_subscription(PoseStamped, "/ground_truth", self._on_gt, reliable)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self):
+        from rclpy.executors import ExternalShutdownException
+        try:
+            while self.context.ok():
+                self.executor.spin_once(timeout_sec=0.05)
+        except (ExternalShutdownException, Exception):
+            pass
+
+    def _on_pose(self, msg):
+        p, o = msg.pose.pose.position, msg.pose.pose.orientation
+        rp = ReceivedPose(msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec, time.time_ns(),
+                          msg.header.frame_id, np.array([p.x, p.y, p.z]), np.array([o.w, o.x, o.y, o.z]),
+                          np.array(msg.pose.covariance, dtype=np.float64).reshape(6, 6))
+        with self.lock:
+            self.poses.append(rp)
+
+    def _on_path(self, msg):
+        with self.lock:
+            self.path_lengths.append(len(msg.poses))
+
+    def _on_gt(self, msg):
+        p, o = msg.pose.position, msg.pose.orientation
+        with self.lock:
+            self.ground_truth[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec] = (
+                np.array([p.x, p.y, p.z]), np.array([o.w, o.x, o.y, o.z]))
+
+    def _on_diag(self, msg):
+        with self.lock:
+            for s in msg.status:
+                if s.name.startswith(NODE_NAME):
+                    level = s.level[0] if isinstance(s.level, (bytes, bytearray)) else int(s.level)
+                    self.diagnostics.append(ReceivedDiagnostics(level, s.message,
+                                                                {kv.key: kv.value for kv in s.values}))
+
+    def pose_publishers(self) -> int:
+        return self.node.count_publishers(self.pose_topic)
+
+    def wait_for(self, predicate, timeout: float, poll: float = 0.05) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self.lock:
+                if predicate(self):
+                    return True
+            time.sleep(poll)
+        with self.lock:
+            return bool(predicate(self))
+
+    def last_diagnostics(self) -> ReceivedDiagnostics | None:
+        with self.lock:
+            return self.diagnostics[-1] if self.diagnostics else None
+
+    def close(self):
+        self.context.try_shutdown()
+        self._thread.join(5)
+        self.node.destroy_node()
+
+
+# ----------------------------------------------------------------------- a whole replay
+@dataclass
+class ReplayRun:
+    poses: list[ReceivedPose]
+    ground_truth: dict
+    diagnostics: list[ReceivedDiagnostics]
+    path_lengths: list[int]
+    node_rc: int
+    play_rc: int
+    node_log: str
+    play_log: str
+    extra: dict = field(default_factory=dict)
+
+
+def run_replay(bag, params: dict, domain_id: int, *, fake: bool = False, env: dict | None = None,
+               rate: float = 1.0, restamp: bool = False, startup_timeout: float = 30.0,
+               play_timeout: float = 120.0, settle_s: float = 1.5, stop_signal: int = signal.SIGINT) -> ReplayRun:
+    """Node + ``egoreg bag play`` in subprocesses, this process collecting like an AR app.
+
+    Waits for the node's ~/pose publisher, plays the bag once all played topics have a
+    subscriber, waits until no pose has arrived for ``settle_s`` after the playback, then
+    stops the node with ``stop_signal`` (its exit status is returned, 0 on a clean stop).
+    """
+    collector = PoseCollector(domain_id)
+    node = start_node(domain_id, params, fake=fake, env=env)
+    play = None
+    try:
+        if not collector.wait_for(lambda c: c.pose_publishers() > 0 or node.poll() is not None, startup_timeout):
+            raise AssertionError("node did not come up\n" + node.log())
+        if node.poll() is not None:
+            raise AssertionError(f"node exited at start-up with {node.poll()}\n" + node.log())
+        play = start_bag_play(domain_id, bag, rate=rate, restamp=restamp)
+        play_rc = play.wait(play_timeout)
+        last = [len(collector.poses), time.monotonic()]
+
+        def settled(c):
+            if len(c.poses) != last[0]:
+                last[:] = [len(c.poses), time.monotonic()]
+            return time.monotonic() - last[1] > settle_s
+
+        collector.wait_for(settled, timeout=60.0)
+        time.sleep(DIAG_WAIT_S)
+        node_rc = node.stop(stop_signal)
+        with collector.lock:
+            return ReplayRun(list(collector.poses), dict(collector.ground_truth), list(collector.diagnostics),
+                             list(collector.path_lengths), node_rc, play_rc, node.log(), play.log())
+    finally:
+        collector.close()
+        node.close()
+        if play is not None:
+            play.close()
+
+
+DIAG_WAIT_S = 1.2   # one diagnostics period, so the last counters are seen
+
+
+def rotation_error_deg(qa, qb) -> float:
+    d = abs(float(np.dot(np.asarray(qa) / np.linalg.norm(qa), np.asarray(qb) / np.linalg.norm(qb))))
+    return float(np.degrees(2 * np.arccos(min(1.0, d))))
+
+
+def match_ground_truth(poses: list[ReceivedPose], ground_truth: dict) -> dict:
+    """Per published pose with a ground truth of the same stamp: position (m) and rotation (deg) errors."""
+    pos, rot, unmatched = [], [], 0
+    for p in poses:
+        gt = ground_truth.get(p.stamp_ns)
+        if gt is None:
+            unmatched += 1
+            continue
+        pos.append(float(np.linalg.norm(p.position - gt[0])))
+        rot.append(rotation_error_deg(p.qvec, gt[1]))
+    n_gt = len(ground_truth)
+    return {"position_m": np.array(pos), "rotation_deg": np.array(rot), "unmatched": unmatched,
+            "registered_fraction": len(pos) / n_gt if n_gt else 0.0}
+
+
+def tagged_frames(n: int, width: int = 96, height: int = 72, seed: int = 0):
+    """n random grey frames whose top-left blocks encode their index (see fake_localizer_node.read_tag)."""
+    from fake_localizer_node import TAG
+    rng = np.random.default_rng(seed)
+    for i in range(n):
+        img = rng.integers(0, 256, (height, width), dtype=np.uint8)
+        img[:TAG, :TAG] = i % 256
+        img[:TAG, TAG:2 * TAG] = i // 256
+        yield f"frame_{i:04d}.png", img
