@@ -32,8 +32,8 @@ import numpy as np
 
 from .camera_info import CameraInfoError, Intrinsics, Undistorter, camera_info_fields, intrinsics_from_msg
 from .cameras import CameraPose
-from .image_codec import (COMPRESSED_FORMATS, WRITABLE_ENCODINGS, ImageDecodeError, encode_compressed,
-                          encode_image, gray_from_compressed_msg, gray_from_image_msg)
+from .image_codec import (COMPRESSED_FORMATS, WRITABLE_ENCODINGS, ImageDecodeError, byte_array,
+                          encode_compressed, encode_image, gray_from_compressed_msg, gray_from_image_msg)
 from .io_utils import InputError, list_images
 from .pose_covariance import world_pose
 
@@ -159,14 +159,14 @@ class BagWriter:
         T = self._ts.types
         msg = T[IMAGE_TYPE](header=_header(T, stamp_ns, self.camera_frame_id), height=int(height),
                             width=int(width), encoding=encoding, is_bigendian=int(is_bigendian),
-                            step=int(step), data=np.asarray(data, dtype=np.uint8).reshape(-1))
+                            step=int(step), data=byte_array(data).copy())
         self._write(topic or self.image_topic, IMAGE_TYPE, stamp_ns, msg)
 
     def write_compressed_message(self, stamp_ns: int, fmt: str, data, topic: str | None = None) -> None:
         """A CompressedImage with arbitrary payload bytes."""
         T = self._ts.types
         msg = T[COMPRESSED_TYPE](header=_header(T, stamp_ns, self.camera_frame_id), format=fmt,
-                                 data=np.frombuffer(bytes(data), dtype=np.uint8))
+                                 data=byte_array(data).copy())
         self._write(topic or self.image_topic, COMPRESSED_TYPE, stamp_ns, msg)
 
     def write_image(self, stamp_ns: int, image: np.ndarray, name: str = "") -> None:

@@ -140,9 +140,11 @@ def _coerce(f, v):
     t = type(f.default)
     if t is bool and not isinstance(v, bool):
         raise ValueError(f"parameter {f.name} must be true/false")
-    if t is float and isinstance(v, int) and not isinstance(v, bool):
+    if t is float:
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ValueError(f"parameter {f.name} must be a number")
         return float(v)
-    if t in (int, str) and not isinstance(v, t):
+    if t in (int, str) and (not isinstance(v, t) or isinstance(v, bool)):
         raise ValueError(f"parameter {f.name} must be of type {t.__name__}")
     return v
 

@@ -57,7 +57,7 @@ def decode_image(encoding: str, width: int, height: int, step: int, data,
     if step < row_bytes:
         raise ImageDecodeError(f"step {step} is smaller than a {encoding} row of width {width} "
                                f"({row_bytes} bytes)")
-    buf = _byte_array(data)
+    buf = byte_array(data)
     if buf.size < step * height:
         raise ImageDecodeError(f"truncated image data: {buf.size} bytes for {height} rows of "
                                f"step {step} ({step * height} expected)")
@@ -72,7 +72,7 @@ def decode_image(encoding: str, width: int, height: int, step: int, data,
     return cv2.cvtColor(img, getattr(cv2, conversion))
 
 
-def _byte_array(data) -> np.ndarray:
+def byte_array(data) -> np.ndarray:
     """bytes, array.array('B') (rclpy), a uint8 ndarray (rosbags) or a list -> flat uint8 view."""
     if isinstance(data, (np.ndarray, list, tuple)):
         return np.asarray(data, dtype=np.uint8).reshape(-1)
@@ -94,7 +94,7 @@ def decode_compressed(fmt: str, data) -> np.ndarray:
     which also covers image_transport's ``"bgr8; jpeg compressed bgr8"`` style formats.
     """
     import cv2
-    buf = _byte_array(data)
+    buf = byte_array(data)
     if buf.size == 0:
         raise ImageDecodeError(f"empty compressed image (format {fmt!r})")
     img = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
