@@ -1,23 +1,25 @@
-"""Helpers for tests with real DDS traffic: isolated domains, node and bag-play subprocesses, and an
-AR-app-like subscriber that collects ``~/pose`` and ``/ground_truth``.
+"""Replaying a recording to the localizer node over real DDS, and collecting its output like an AR app.
 
-Every DDS test gets its own ROS_DOMAIN_ID (:func:`allocate_domain_id`) and discovery limited
-to this machine (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST), so parallel runs never hear each
-other and no traffic leaves the loopback. Child processes run ``sys.executable`` with an
-explicit environment: the ros-jazzy wheels' bootstrapper re-executes the interpreter once to
-set LD_LIBRARY_PATH and marks the environment (_ROS_WHEELS_BOOTSTRAP_COMPLETE); children
-inherit both, so they do not re-execute, and their pid is the interpreter that runs the node
-(signals reach it directly).
+Used by the node's DDS tests and by ``egoreg bench replay``. The node and ``egoreg bag play``
+run as subprocesses; :class:`PoseCollector` subscribes in this process to ``~/pose``,
+``~/path``, ``/diagnostics`` and ``/ground_truth``. Each replay gets its own ROS_DOMAIN_ID
+(:func:`allocate_domain_id`) and discovery limited to this machine
+(ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST), so parallel runs never hear each other and no
+traffic leaves the loopback. Children run ``sys.executable`` with an explicit environment: the
+ros-jazzy wheels' bootstrapper re-executes the interpreter once to set LD_LIBRARY_PATH and
+marks the environment (_ROS_WHEELS_BOOTSTRAP_COMPLETE); children inherit both, so they do not
+re-execute, and the pid Popen returns is the interpreter running the node (signals reach it).
 
-An end-to-end replay test is a few lines on top::
+An end-to-end replay is a few lines::
 
-    run = run_replay(bag, {"map_path": str(map_dir), "method": "sift"}, domain)
+    run = run_replay(bag, {"map_path": str(map_dir), "method": "sift"}, allocate_domain_id())
     errors = match_ground_truth(run.poses, run.ground_truth)
 """
 from __future__ import annotations
 
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -29,9 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-FAKE_NODE = Path(__file__).resolve().parent / "fake_localizer_node.py"
+PACKAGE_ROOT = Path(__file__).resolve().parents[1]   # the folder holding egoreg_ros/
 NODE_NAME = "egoreg_localizer"
+DIAG_WAIT_S = 1.2   # a little over one diagnostics period, so the final counters are seen
 _used_domains: set[int] = set()
 
 
@@ -46,11 +48,12 @@ def allocate_domain_id() -> int:
 
 
 def ros_env(domain_id: int, **extra) -> dict:
+    """This process's environment for a child on ``domain_id``, with this package first on the path."""
     env = dict(os.environ)
     env.update({
         "ROS_DOMAIN_ID": str(domain_id),
         "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
-        "PYTHONPATH": os.pathsep.join([str(REPO)] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]),
+        "PYTHONPATH": os.pathsep.join([str(PACKAGE_ROOT)] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]),
         "PYTHONUNBUFFERED": "1",
         "RCUTILS_COLORIZED_OUTPUT": "0",
         "RCUTILS_LOGGING_BUFFERED_STREAM": "0",
@@ -68,8 +71,7 @@ class RosProcess:
         self._dir = tempfile.mkdtemp(prefix=f"egoreg-{name}-")
         self._out = open(os.path.join(self._dir, "stdout"), "w+")
         self._err = open(os.path.join(self._dir, "stderr"), "w+")
-        self.proc = subprocess.Popen(args, env=env, stdout=self._out, stderr=self._err, stdin=subprocess.DEVNULL,
-                                     cwd=str(REPO))
+        self.proc = subprocess.Popen(args, env=env, stdout=self._out, stderr=self._err, stdin=subprocess.DEVNULL)
 
     def poll(self):
         return self.proc.poll()
@@ -102,11 +104,13 @@ class RosProcess:
         return f"--- {self.name} stdout\n{self.stdout}\n--- {self.name} stderr\n{self.stderr}"
 
     def close(self) -> None:
+        """Kill the process if it still runs and remove its log files (read them before)."""
         if self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait(5)
         self._out.close()
         self._err.close()
+        shutil.rmtree(self._dir, ignore_errors=True)
 
 
 def ros_param_args(params: dict) -> list[str]:
@@ -118,10 +122,10 @@ def ros_param_args(params: dict) -> list[str]:
     return args
 
 
-def start_node(domain_id: int, params: dict, *, fake: bool = False, env: dict | None = None,
+def start_node(domain_id: int, params: dict, *, node_script: str | None = None, env: dict | None = None,
                params_file: str | None = None) -> RosProcess:
-    """The localizer node (the real one, or with the test doubles of fake_localizer_node.py)."""
-    cmd = [sys.executable, str(FAKE_NODE)] if fake else [sys.executable, "-m", "egoreg_ros.node"]
+    """The localizer node (``python -m egoreg_ros.node``, or ``node_script`` that runs node.main)."""
+    cmd = [sys.executable, str(node_script)] if node_script else [sys.executable, "-m", "egoreg_ros.node"]
     cmd += ["--ros-args"] + (["--params-file", params_file] if params_file else []) + ros_param_args(params)
     return RosProcess(cmd, ros_env(domain_id, **(env or {})), "node")
 
@@ -259,17 +263,18 @@ class ReplayRun:
     extra: dict = field(default_factory=dict)
 
 
-def run_replay(bag, params: dict, domain_id: int, *, fake: bool = False, env: dict | None = None,
+def run_replay(bag, params: dict, domain_id: int, *, node_script: str | None = None, env: dict | None = None,
                rate: float = 1.0, restamp: bool = False, startup_timeout: float = 30.0,
                play_timeout: float = 120.0, settle_s: float = 1.5, stop_signal: int = signal.SIGINT) -> ReplayRun:
     """Node + ``egoreg bag play`` in subprocesses, this process collecting like an AR app.
 
     Waits for the node's ~/pose publisher, plays the bag once all played topics have a
-    subscriber, waits until no pose has arrived for ``settle_s`` after the playback, then
-    stops the node with ``stop_signal`` (its exit status is returned, 0 on a clean stop).
+    subscriber, waits after the playback until no pose has arrived for ``settle_s`` and the
+    node's diagnostics account for every frame (:func:`worker_idle`), then stops the node
+    with ``stop_signal`` (its exit status is returned, 0 on a clean stop).
     """
     collector = PoseCollector(domain_id)
-    node = start_node(domain_id, params, fake=fake, env=env)
+    node = start_node(domain_id, params, node_script=node_script, env=env)
     play = None
     try:
         if not collector.wait_for(lambda c: c.pose_publishers() > 0 or node.poll() is not None, startup_timeout):
@@ -283,7 +288,7 @@ def run_replay(bag, params: dict, domain_id: int, *, fake: bool = False, env: di
         def settled(c):
             if len(c.poses) != last[0]:
                 last[:] = [len(c.poses), time.monotonic()]
-            return time.monotonic() - last[1] > settle_s
+            return time.monotonic() - last[1] > settle_s and (not c.diagnostics or worker_idle(c.diagnostics[-1]))
 
         collector.wait_for(settled, timeout=60.0)
         time.sleep(DIAG_WAIT_S)
@@ -298,7 +303,13 @@ def run_replay(bag, params: dict, domain_id: int, *, fake: bool = False, env: di
             play.close()
 
 
-DIAG_WAIT_S = 1.2   # one diagnostics period, so the last counters are seen
+def worker_idle(diag: ReceivedDiagnostics) -> bool:
+    """True when every frame that reached the front end is pruned, dropped or registered."""
+    try:
+        v = {k: int(diag.values[k]) for k in ("registrations", "frames_dropped", "frames_front_end", "frames_pruned")}
+    except (KeyError, ValueError):
+        return True
+    return v["registrations"] + v["frames_dropped"] >= v["frames_front_end"] - v["frames_pruned"]
 
 
 def rotation_error_deg(qa, qb) -> float:
@@ -319,14 +330,3 @@ def match_ground_truth(poses: list[ReceivedPose], ground_truth: dict) -> dict:
     n_gt = len(ground_truth)
     return {"position_m": np.array(pos), "rotation_deg": np.array(rot), "unmatched": unmatched,
             "registered_fraction": len(pos) / n_gt if n_gt else 0.0}
-
-
-def tagged_frames(n: int, width: int = 96, height: int = 72, seed: int = 0):
-    """n random grey frames whose top-left blocks encode their index (see fake_localizer_node.read_tag)."""
-    from fake_localizer_node import TAG
-    rng = np.random.default_rng(seed)
-    for i in range(n):
-        img = rng.integers(0, 256, (height, width), dtype=np.uint8)
-        img[:TAG, :TAG] = i % 256
-        img[:TAG, TAG:2 * TAG] = i // 256
-        yield f"frame_{i:04d}.png", img

@@ -1,0 +1,125 @@
+"""``egoreg bag play`` over real DDS: message types, recorded timing scaled by --rate, --restamp, --topics."""
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy")
+
+import ros_harness as H  # noqa: E402
+
+from egoreg_ros.bag import write_bag  # noqa: E402
+from egoreg_ros.bag_player import shift_stamp  # noqa: E402
+from egoreg_ros.cameras import CameraPose  # noqa: E402
+
+
+class ImageListener:
+    def __init__(self, domain_id):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import qos_profile_sensor_data
+        from sensor_msgs.msg import CameraInfo, Image
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=domain_id)
+        self.node = rclpy.create_node("listener", context=self.ctx)
+        self.images, self.infos = [], []
+        self.node.create_subscription(Image, "/camera/image_raw",
+                                      lambda m: self.images.append((time.monotonic(), m)), qos_profile_sensor_data)
+        self.node.create_subscription(CameraInfo, "/camera/camera_info",
+                                      lambda m: self.infos.append(m), qos_profile_sensor_data)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+        self.t = threading.Thread(target=self._spin, daemon=True)
+        self.t.start()
+
+    def _spin(self):
+        try:
+            while self.ctx.ok():
+                self.ex.spin_once(timeout_sec=0.05)
+        except Exception:
+            pass
+
+    def close(self):
+        self.ctx.try_shutdown()
+        self.t.join(5)
+
+
+def _stamp(m):
+    return m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+
+
+@pytest.fixture(scope="module")
+def bag(tmp_path_factory):
+    d = tmp_path_factory.mktemp("play")
+    frames = list(H.tagged_frames(20, 64, 48))
+    write_bag(d / "bag", frames, intrinsics=CameraPose("", 0, 0, 50.0, 50.0, 31.5, 23.5), rate_hz=10.0,
+              start_ns=3 * 10**9, encoding="mono8")
+    return d / "bag", frames
+
+
+def _play(bag_path, domain, *args):
+    cmd = [sys.executable, "-m", "egoreg_ros", "bag", "play", str(bag_path), "--wait-for-subscribers", "1",
+           "--wait-timeout", "15", *args]
+    return subprocess.run(cmd, env=H.ros_env(domain), capture_output=True, text=True, timeout=120)
+
+
+def test_play_keeps_types_content_and_scaled_timing(bag):
+    bag_path, frames = bag
+    domain = H.allocate_domain_id()
+    lis = ImageListener(domain)
+    try:
+        r = _play(bag_path, domain, "--rate", "2")
+        assert r.returncode == 0, r.stderr
+        deadline = time.monotonic() + 5
+        while len(lis.images) < 20 and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        lis.close()
+    assert len(lis.images) >= 19 and len(lis.infos) >= 19
+    stamps = [_stamp(m) for _, m in lis.images]
+    assert all((s - 3 * 10**9) % 100_000_000 == 0 for s in stamps)          # recorded stamps, unchanged
+    for _, m in lis.images:
+        i = (_stamp(m) - 3 * 10**9) // 100_000_000
+        np.testing.assert_array_equal(np.frombuffer(bytes(m.data), np.uint8).reshape(48, 64), frames[i][1])
+    assert lis.infos[0].k[0] == 50.0
+    gaps = np.diff([t for t, _ in lis.images])
+    assert abs(np.median(gaps) - 0.05) < 0.02                               # 10 Hz recorded, played at x2
+
+
+def test_restamp_and_topic_selection(bag):
+    bag_path, _ = bag
+    domain = H.allocate_domain_id()
+    lis = ImageListener(domain)
+    try:
+        t0 = time.time_ns()
+        r = _play(bag_path, domain, "--restamp", "--rate", "4", "--topics", "/camera/image_raw")
+        assert r.returncode == 0, r.stderr
+        time.sleep(0.5)
+    finally:
+        lis.close()
+    assert lis.images and not lis.infos                                     # camera_info not played
+    stamps = np.array([_stamp(m) for _, m in lis.images])
+    assert t0 < stamps[0] < time.time_ns()                                  # shifted to 'now'
+    assert set(np.diff(stamps)) <= {100_000_000}                            # spacing kept
+    r = _play(bag_path, domain, "--topics", "/nope")
+    assert r.returncode == 2 and "has no topic(s) /nope" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_shift_stamp_rewrites_only_the_header_stamp():
+    from rosbags.typesys import Stores, get_typestore
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    T = ts.types
+    msg = T["geometry_msgs/msg/PoseStamped"](
+        header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=7, nanosec=900_000_000),
+                                        frame_id="map"),
+        pose=T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=1.0, y=2.0, z=3.0),
+                                         orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)))
+    raw = ts.serialize_cdr(msg, "geometry_msgs/msg/PoseStamped")
+    out = ts.deserialize_cdr(shift_stamp(bytes(raw), 250_000_000), "geometry_msgs/msg/PoseStamped")
+    assert (out.header.stamp.sec, out.header.stamp.nanosec) == (8, 150_000_000)
+    assert out.header.frame_id == "map" and out.pose.position.z == 3.0

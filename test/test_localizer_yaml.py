@@ -1,0 +1,34 @@
+"""config/localizer.yaml: every LocalizerConfig field, documented, with the dataclass default."""
+from __future__ import annotations
+
+from dataclasses import fields
+from pathlib import Path
+
+import yaml
+
+from egoreg_ros.config import LocalizerConfig
+
+YAML = Path(__file__).resolve().parents[1] / "config" / "localizer.yaml"
+
+
+def test_yaml_values_equal_the_dataclass_defaults():
+    params = yaml.safe_load(YAML.read_text())["egoreg_localizer"]["ros__parameters"]
+    assert set(params) == {f.name for f in fields(LocalizerConfig)}
+    for f in fields(LocalizerConfig):
+        assert params[f.name] == f.default and type(params[f.name]) is type(f.default), f.name
+    assert LocalizerConfig.from_yaml(YAML) == LocalizerConfig()
+
+
+def test_every_parameter_has_a_comment_and_a_description():
+    lines = YAML.read_text().splitlines()
+    for f in fields(LocalizerConfig):
+        assert f.metadata["help"].strip(), f.name
+        i = next(k for k, ln in enumerate(lines) if ln.strip().startswith(f"{f.name}:"))
+        assert lines[i - 1].strip().startswith("#"), f"{f.name} has no comment line above it"
+
+
+def test_issue_parameters_are_present():
+    names = {f.name for f in fields(LocalizerConfig)}
+    assert {"map_path", "method", "image_topic", "camera_info_topic", "window_length", "retrieval_top_k",
+            "embedding_dim", "ratio", "min_inliers", "pruning_enabled", "map_frame_id",
+            "max_registration_rate", "keypoint_noise_px"} <= names

@@ -1,0 +1,164 @@
+"""The egoreg_localizer node over real DDS: node and ``egoreg bag play`` in subprocesses, this
+process subscribing like an AR app (test/ros_harness.py). The node runs with test doubles for
+the localizer and front end (test/fake_localizer_node.py) except where the real start-up
+path is the subject."""
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy")
+
+import ros_harness as H  # noqa: E402
+from fake_localizer_node import FakeLocalizer  # noqa: E402
+from scipy.spatial.transform import Rotation  # noqa: E402
+
+from egoreg_ros.bag import BagWriter  # noqa: E402
+from egoreg_ros.cameras import CameraPose, write_cameras_csv  # noqa: E402
+from egoreg_ros.image_codec import encode_compressed  # noqa: E402
+from egoreg_ros.pose_covariance import published_pose_covariance  # noqa: E402
+
+W, H_ = 96, 72
+FX = 81.0
+
+
+@pytest.fixture
+def ros_domain():
+    return H.allocate_domain_id()
+
+
+def _trajectory(n):
+    cams = []
+    for i in range(n):
+        q = Rotation.from_rotvec([0.05 * i, 0.5, -0.01 * i]).as_quat()[[3, 0, 1, 2]]
+        cams.append(CameraPose(f"frame_{i:04d}.png", W, H_, FX, FX, 47.5, 35.5, q, np.array([0.1 * i, 0.2, 1.5])))
+    return cams
+
+
+def test_poses_carry_image_stamps_and_match_ground_truth(tmp_path, ros_domain):
+    """Raw bgr8 frames; no CameraInfo for the first 10 frames; one frame in an unknown encoding."""
+    n, first_info, odd = 45, 10, 20
+    cams = _trajectory(n)
+    write_cameras_csv(tmp_path / "poses.csv", cams)
+    stamps = []
+    with BagWriter(tmp_path / "bag", encoding="bgr8") as w:
+        for i, (name, img) in enumerate(H.tagged_frames(n, W, H_)):
+            stamp = 1_000 * 10**9 + i * 33_333_333
+            stamps.append(stamp)
+            if i >= first_info:
+                w.write_camera_info(stamp, cams[i])
+            if i == odd:
+                w.write_image_message(stamp, encoding="yuv422", width=W, height=H_, step=2 * W,
+                                      data=bytes(2 * W * H_))
+            else:
+                w.write_image(stamp, img, name)
+            w.write_ground_truth(stamp, cams[i])
+    params = {"max_registration_rate": 0.0, "path_max_length": 5, "map_frame_id": "site_map"}
+    run = H.run_fake_replay(tmp_path / "bag", params, ros_domain,
+                       env={"FAKE_POSES_CSV": tmp_path / "poses.csv", "FAKE_EXPECT_FX": FX})
+    assert run.play_rc == 0, run.play_log
+    assert run.node_rc == 0, run.node_log
+    assert "Traceback" not in run.node_log
+    assert len(run.ground_truth) == n
+
+    eligible = set(stamps[first_info:]) - {stamps[odd]}
+    got = [p.stamp_ns for p in run.poses]
+    assert len(got) >= len(eligible) // 2, run.node_log
+    assert set(got) <= eligible              # never a frame without intrinsics, never the undecodable one
+    assert got == sorted(got)
+    m = H.match_ground_truth(run.poses, run.ground_truth)
+    assert m["unmatched"] == 0 and m["position_m"].max() < 1e-9 and m["rotation_deg"].max() < 1e-5
+    expected_cov = published_pose_covariance(cams[0].qvec, cams[0].tvec, FakeLocalizer(None).covariance)
+    for p in run.poses:
+        assert p.frame_id == "site_map"
+        i = stamps.index(p.stamp_ns)
+        np.testing.assert_allclose(p.covariance, published_pose_covariance(
+            cams[i].qvec, cams[i].tvec, FakeLocalizer(None).covariance), rtol=1e-9, atol=1e-15)
+    assert not np.allclose(expected_cov, run.poses[-1].covariance)       # it depends on the pose
+    assert run.path_lengths and max(run.path_lengths) == 5
+
+    d = run.diagnostics[-1]
+    assert d.level == 0, d
+    v = {k: int(x) for k, x in d.values.items() if x.isdigit()}
+    assert v["frames_received"] >= n - 2     # sensor-data QoS is best effort
+    assert v["frames_decode_failed"] == 1
+    assert v["frames_waiting_for_camera_info"] in (first_info, first_info + 1)   # info/image order may swap
+    assert v["registered"] == len(got) and v["failed"] == 0
+    assert v["frames_front_end"] == v["frames_received"] - 1 - v["frames_waiting_for_camera_info"]
+    assert v["registered"] + v["frames_dropped"] == v["frames_front_end"]
+    assert "no CameraInfo received on /camera/camera_info yet" in run.node_log
+    assert "unsupported image encoding 'yuv422'" in run.node_log
+
+
+def test_slow_localizer_drops_frames_and_corrupt_frames_are_survived(tmp_path, ros_domain):
+    """Compressed jpeg with corrupt frames, intrinsics from parameters, a 0.25 s localizer, SIGTERM."""
+    n, corrupt = 60, {5, 17, 30}
+    cams = _trajectory(n)
+    write_cameras_csv(tmp_path / "poses.csv", cams)
+    with BagWriter(tmp_path / "bag", encoding="mono8", compressed="jpeg") as w:
+        for i, (name, img) in enumerate(H.tagged_frames(n, W, H_)):
+            stamp = 2_000 * 10**9 + i * 33_333_333
+            if i in corrupt:
+                data = b"\xff\xd8\xff\xe0 truncated" if i == 5 else encode_compressed(img, "jpeg")[:40].tobytes()
+                w.write_compressed_message(stamp, "jpeg", data)
+            else:
+                w.write_image(stamp, img, name)
+    params = {"compressed": True, "camera_fx": FX, "max_registration_rate": 0.0}
+    run = H.run_fake_replay(tmp_path / "bag", params, ros_domain, stop_signal=signal.SIGTERM,
+                       env={"FAKE_POSES_CSV": tmp_path / "poses.csv", "FAKE_EXPECT_FX": FX,
+                            "FAKE_DELAY_S": 0.25, "FAKE_PRUNE_EVERY": 4})
+    assert run.node_rc == 0, run.node_log
+    assert "Traceback" not in run.node_log
+    v = {k: int(x) for k, x in run.diagnostics[-1].values.items() if x.isdigit()}
+    # the executor kept taking frames while registrations took 0.25 s each
+    assert v["frames_received"] >= n - 3, v
+    assert v["frames_decode_failed"] == 3
+    assert v["frames_pruned"] == v["frames_front_end"] // 4
+    assert 4 <= v["registrations"] <= 14, v
+    assert v["frames_dropped"] > 20
+    assert v["registrations"] + v["frames_dropped"] == v["frames_front_end"] - v["frames_pruned"]
+    assert len(run.poses) == v["registered"] == v["registrations"]
+    m = H.match_ground_truth(run.poses, {})
+    assert m["unmatched"] == len(run.poses)           # no /ground_truth in this bag
+    assert "cannot decode compressed image" in run.node_log
+
+
+def _real_node(args, ros_domain, timeout=60):
+    return subprocess.run([sys.executable, "-m", "egoreg_ros.node", *args], env=H.ros_env(ros_domain),
+                          capture_output=True, text=True, timeout=timeout, cwd=str(H.REPO))
+
+
+def _has_localizer() -> bool:
+    try:
+        import egoreg_ros.localizer  # noqa: F401
+        return True
+    except ImportError:
+        return False
+
+
+@pytest.mark.xfail(not _has_localizer(), strict=False,
+                   reason="egoreg_ros.localizer (the registration core) is not merged into this branch yet")
+def test_missing_map_exits_non_zero_with_a_clear_message(tmp_path, ros_domain):
+    missing = tmp_path / "no_such_map"
+    r = _real_node(["--ros-args", "--params-file", str(H.REPO / "config" / "localizer.yaml"),
+                    "-p", f"map_path:={missing}"], ros_domain)
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr
+    errors = [ln for ln in r.stderr.splitlines() if "error" in ln.lower()]
+    assert len(errors) == 1 and errors[0].startswith("egoreg_localizer: error:") and str(missing) in errors[0]
+
+
+def test_bad_parameters_and_arguments_exit_non_zero_with_a_clear_message(ros_domain):
+    r = _real_node(["--ros-args", "-p", "method:=bogus"], ros_domain)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "egoreg_localizer: error: bad parameter: unknown method 'bogus'" in r.stderr
+    r = _real_node(["--ros-args", "-p", "ratio:=abc"], ros_domain)
+    assert r.returncode == 2 and "bad parameter" in r.stderr and "Traceback" not in r.stderr
+    r = _real_node(["--frobnicate"], ros_domain)
+    assert r.returncode == 2 and "unexpected arguments" in r.stderr
+    r = _real_node(["--help"], ros_domain)
+    assert r.returncode == 0 and "map_path" in r.stdout and "keypoint_noise_px" in r.stdout
