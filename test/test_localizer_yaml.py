@@ -32,3 +32,9 @@ def test_issue_parameters_are_present():
     assert {"map_path", "method", "image_topic", "camera_info_topic", "window_length", "retrieval_top_k",
             "embedding_dim", "ratio", "min_inliers", "pruning_enabled", "map_frame_id",
             "max_registration_rate", "keypoint_noise_px"} <= names
+
+
+def test_the_ros_documentation_lists_every_parameter():
+    doc = (YAML.parents[1] / "docs" / "ROS.md").read_text()
+    missing = [f.name for f in fields(LocalizerConfig) if f"| `{f.name}` |" not in doc]
+    assert not missing, f"docs/ROS.md parameter table lacks {missing}"
