@@ -45,6 +45,10 @@ egoreg_localizer:
     compressed: false
     # sensor_msgs/CameraInfo topic.
     camera_info_topic: "/camera/camera_info"
+    # Subscribe to images with reliable QoS instead of sensor-data (best effort): no loss of large
+    # raw images (> 0.5 MB) from reliable publishers such as ros2 bag play, but no match with
+    # best-effort camera drivers.
+    image_reliable: false
     # frame_id of published poses (the map's frame).
     map_frame_id: "map"
     # Upper bound on registrations per second (Hz; 0: no limit).

@@ -219,13 +219,6 @@ class BagSummary:
     duration_s: float
 
 
-def frame_stamps(n: int, rate_hz: float, start_ns: int = DEFAULT_START_NS) -> list[int]:
-    """Stamps (ns) of n frames at ``rate_hz`` from ``start_ns``."""
-    if not rate_hz > 0:
-        raise BagError(f"rate must be > 0 Hz, got {rate_hz}")
-    return [int(start_ns + round(i * 1e9 / rate_hz)) for i in range(n)]
-
-
 def write_bag(out, frames: Iterable[tuple[str, np.ndarray]], *, cameras: dict[str, CameraPose] | None = None,
               intrinsics: CameraPose | None = None, ground_truth: bool = True, rate_hz: float = 30.0,
               start_ns: int = DEFAULT_START_NS, storage: str = "mcap", encoding: str = "bgr8",

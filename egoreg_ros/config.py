@@ -48,6 +48,9 @@ class LocalizerConfig:
     compressed: bool = _f(False, "Subscribe to <image_topic>/compressed (sensor_msgs/CompressedImage) "
                           "instead of raw images.", cli=False)
     camera_info_topic: str = _f("/camera/camera_info", "sensor_msgs/CameraInfo topic.", cli=False)
+    image_reliable: bool = _f(False, "Subscribe to images with reliable QoS instead of sensor-data (best effort): "
+                              "no loss of large raw images (> 0.5 MB) from reliable publishers such as "
+                              "ros2 bag play, but no match with best-effort camera drivers.", cli=False)
     map_frame_id: str = _f("map", "frame_id of published poses (the map's frame).", cli=False)
     max_registration_rate: float = _f(10.0, "Upper bound on registrations per second (Hz; 0: no limit).",
                                        cli=False)

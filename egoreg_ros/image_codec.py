@@ -25,7 +25,7 @@ _RAW_ENCODINGS = {
     "bgra8": (4, np.uint8, "COLOR_BGRA2GRAY"),
     "rgba8": (4, np.uint8, "COLOR_RGBA2GRAY"),
 }
-DECODABLE_ENCODINGS = tuple(_RAW_ENCODINGS)
+DECODABLE_ENCODINGS = ("mono8", "mono16", "bgr8", "rgb8", "bgra8", "rgba8")   # (+ 8UC1, 16UC1 aliases)
 WRITABLE_ENCODINGS = ("mono8", "bgr8", "rgb8")
 COMPRESSED_FORMATS = ("jpeg", "png")
 
@@ -47,7 +47,7 @@ def decode_image(encoding: str, width: int, height: int, step: int, data,
     enc = (encoding or "").lower()
     if enc not in _RAW_ENCODINGS:
         raise ImageDecodeError(f"unsupported image encoding {encoding!r} (supported: "
-                               f"mono8, mono16, bgr8, rgb8, bgra8, rgba8)")
+                               f"{', '.join(DECODABLE_ENCODINGS)})")
     channels, dtype, conversion = _RAW_ENCODINGS[enc]
     width, height, step = int(width), int(height), int(step)
     if width <= 0 or height <= 0:

@@ -104,15 +104,16 @@ def _make_node_class():
             self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", reliable10)
 
             self.worker = RegistrationWorker(self._localize, self._publish, cfg.max_registration_rate).start()
+            image_qos = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE) if cfg.image_reliable \
+                else qos_profile_sensor_data
             if cfg.compressed:
                 self.image_topic = cfg.image_topic.rstrip("/") + "/compressed"
                 self.create_subscription(CompressedImage, self.image_topic,
-                                         lambda m: self._on_image(m, gray_from_compressed_msg),
-                                         qos_profile_sensor_data)
+                                         lambda m: self._on_image(m, gray_from_compressed_msg), image_qos)
             else:
                 self.image_topic = cfg.image_topic
                 self.create_subscription(Image, self.image_topic, lambda m: self._on_image(m, gray_from_image_msg),
-                                         qos_profile_sensor_data)
+                                         image_qos)
             self.create_subscription(CameraInfo, cfg.camera_info_topic, self._on_camera_info, qos_profile_sensor_data)
             self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
             self.get_logger().info(

@@ -26,7 +26,7 @@ import sys
 import tempfile
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -260,7 +260,12 @@ class ReplayRun:
     play_rc: int
     node_log: str
     play_log: str
-    extra: dict = field(default_factory=dict)
+
+    def counters(self) -> dict[str, int]:
+        """The node's last /diagnostics counters (frames_received, registrations, registered, ...)."""
+        if not self.diagnostics:
+            return {}
+        return {k: int(v) for k, v in self.diagnostics[-1].values.items() if v.isdigit()}
 
 
 def run_replay(bag, params: dict, domain_id: int, *, node_script: str | None = None, env: dict | None = None,

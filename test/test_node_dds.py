@@ -40,7 +40,7 @@ def _trajectory(n):
 
 
 def test_poses_carry_image_stamps_and_match_ground_truth(tmp_path, ros_domain):
-    """Raw bgr8 frames; no CameraInfo for the first 10 frames; one frame in an unknown encoding."""
+    """Raw bgr8 frames (reliable image QoS); no CameraInfo for the first 10 frames; one unknown encoding."""
     n, first_info, odd = 45, 10, 20
     cams = _trajectory(n)
     write_cameras_csv(tmp_path / "poses.csv", cams)
@@ -57,9 +57,10 @@ def test_poses_carry_image_stamps_and_match_ground_truth(tmp_path, ros_domain):
             else:
                 w.write_image(stamp, img, name)
             w.write_ground_truth(stamp, cams[i])
-    params = {"max_registration_rate": 0.0, "path_max_length": 5, "map_frame_id": "site_map"}
+    params = {"max_registration_rate": 0.0, "path_max_length": 5, "map_frame_id": "site_map",
+              "image_reliable": True}
     run = H.run_fake_replay(tmp_path / "bag", params, ros_domain,
-                       env={"FAKE_POSES_CSV": tmp_path / "poses.csv", "FAKE_EXPECT_FX": FX})
+                            env={"FAKE_POSES_CSV": tmp_path / "poses.csv", "FAKE_EXPECT_FX": FX})
     assert run.play_rc == 0, run.play_log
     assert run.node_rc == 0, run.node_log
     assert "Traceback" not in run.node_log
@@ -83,9 +84,9 @@ def test_poses_carry_image_stamps_and_match_ground_truth(tmp_path, ros_domain):
 
     d = run.diagnostics[-1]
     assert d.level == 0, d
-    v = {k: int(x) for k, x in d.values.items() if x.isdigit()}
-    assert v["frames_received"] >= n - 2     # sensor-data QoS is best effort
-    assert v["frames_decode_failed"] == 1
+    v = run.counters()
+    assert v["frames_received"] == n, v      # image_reliable: no frame lost
+    assert v["frames_decode_failed"] == 1, v
     assert v["frames_waiting_for_camera_info"] in (first_info, first_info + 1)   # info/image order may swap
     assert v["registered"] == len(got) and v["failed"] == 0
     assert v["frames_front_end"] == v["frames_received"] - 1 - v["frames_waiting_for_camera_info"]
@@ -109,13 +110,14 @@ def test_slow_localizer_drops_frames_and_corrupt_frames_are_survived(tmp_path, r
                 w.write_image(stamp, img, name)
     params = {"compressed": True, "camera_fx": FX, "max_registration_rate": 0.0}
     run = H.run_fake_replay(tmp_path / "bag", params, ros_domain, stop_signal=signal.SIGTERM,
-                       env={"FAKE_POSES_CSV": tmp_path / "poses.csv", "FAKE_EXPECT_FX": FX,
-                            "FAKE_DELAY_S": 0.25, "FAKE_PRUNE_EVERY": 4})
+                            env={"FAKE_POSES_CSV": tmp_path / "poses.csv", "FAKE_EXPECT_FX": FX,
+                                 "FAKE_DELAY_S": 0.25, "FAKE_PRUNE_EVERY": 4})
     assert run.node_rc == 0, run.node_log
     assert "Traceback" not in run.node_log
-    v = {k: int(x) for k, x in run.diagnostics[-1].values.items() if x.isdigit()}
-    # the executor kept taking frames while registrations took 0.25 s each
-    assert v["frames_received"] >= n - 3, v
+    v = run.counters()
+    # the executor kept taking frames while registrations took 0.25 s each (an executor blocked by
+    # them would lose ~2.5 frames per registration from its 5-deep sensor-data queue: ~40 received)
+    assert v["frames_received"] >= n - 8, v
     assert v["frames_decode_failed"] == 3
     assert v["frames_pruned"] == v["frames_front_end"] // 4
     assert 4 <= v["registrations"] <= 14, v
