@@ -30,6 +30,7 @@ class PlayStats:
     published: int = 0
     loops: int = 0
     duration_s: float = 0.0
+    interrupted: bool = False
 
 
 def message_class(msgtype: str):
@@ -95,34 +96,61 @@ def play(path, *, rate: float = 1.0, loop: bool = False, topics: list[str] | Non
         if not pubs:
             raise BagError(f"nothing to play in {path}")
         _wait_for_subscribers(node, pubs, wait_for_subscribers, wait_timeout_s)
+        if not node.context.ok():
+            stats.interrupted = True
+            return stats
         conns = [c for c in chosen if c.topic in pubs]
         t_play = time.monotonic()
-        while True:
-            first_log = None
-            t0 = time.monotonic()
-            offset = 0
-            for conn, log_ns, raw in reader.messages(connections=conns):
-                if first_log is None:
-                    first_log = log_ns
-                    offset = time.time_ns() - log_ns if restamp else 0
-                due = t0 + (log_ns - first_log) / 1e9 / rate
-                delay = due - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
-                data = bytes(raw)
-                if restamp and stamped[conn.topic]:
-                    data = shift_stamp(data, offset)
-                pubs[conn.topic].publish(data)
-                stats.published += 1
-            stats.loops += 1
-            if not loop or first_log is None:
-                break
-        time.sleep(0.3)  # let reliable transports deliver the last samples before the node goes
+        try:
+            _play_loop(reader, conns, pubs, stamped, node.context, rate, loop, restamp, stats)
+        except KeyboardInterrupt:
+            stats.interrupted = True
+        if not stats.interrupted:
+            time.sleep(0.3)  # let reliable transports deliver the last samples before the node goes
         stats.duration_s = time.monotonic() - t_play
         return stats
     finally:
         node.destroy_node()
         reader.close()
+
+
+def _play_loop(reader, conns, pubs, stamped, context, rate, loop, restamp, stats) -> None:
+    """Publish the messages in recorded time order (again and again with ``loop``) until done or shut down."""
+    while not stats.interrupted:
+        first_log = None
+        t0 = time.monotonic()
+        offset = 0
+        for conn, log_ns, raw in reader.messages(connections=conns):
+            if first_log is None:
+                first_log = log_ns
+                offset = time.time_ns() - log_ns if restamp else 0
+            due = t0 + (log_ns - first_log) / 1e9 / rate
+            delay = due - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            data = bytes(raw)
+            if restamp and stamped[conn.topic]:
+                data = shift_stamp(data, offset)
+            if not _publish(pubs[conn.topic], data, context):
+                stats.interrupted = True     # SIGINT/SIGTERM shut the context down
+                break
+            stats.published += 1
+        stats.loops += 1
+        if not loop or first_log is None:
+            break
+
+
+def _publish(pub, data: bytes, context) -> bool:
+    """Publish; False if the context was shut down (by a signal) instead."""
+    if not context.ok():
+        return False
+    try:
+        pub.publish(data)
+    except Exception:
+        if not context.ok():
+            return False
+        raise
+    return True
 
 
 def _wait_for_subscribers(node, pubs: dict, n: int, timeout_s: float) -> None:

@@ -190,10 +190,16 @@ def _make_node_class():
                 return
             if self._undistorter is not None and self.config.camera_fx <= 0:
                 gray = self._undistorter(gray)
-            state = self.frontend.push(gray, stamp_ns * 1e-9)
-            if not state.keep:
+            try:
+                state = self.frontend.push(gray, stamp_ns * 1e-9)
+                if not state.keep:
+                    return
+                window = self.frontend.snapshot()
+            except Exception as exc:   # one bad frame must not stop the node
+                self.status.count("rejected")
+                self._warn("frontend", f"front end failed on frame {stamp_ns}: {type(exc).__name__}: {exc}")
                 return
-            self.worker.offer(Frame(stamp_ns, gray, camera, window=self.frontend.snapshot(), name=str(stamp_ns)))
+            self.worker.offer(Frame(stamp_ns, gray, camera, window=window, name=str(stamp_ns)))
 
         # ------------------------------------------------------------ worker side
         def _localize(self, frame: Frame):
@@ -271,7 +277,11 @@ def main(argv=None, *, localizer_factory: Callable | None = None,
     from rclpy.utilities import remove_ros_args
 
     argv = list(sys.argv if argv is None else argv)
-    rest = remove_ros_args(argv)[1:]
+    try:
+        rest = remove_ros_args(argv)[1:]
+    except Exception as exc:   # rclpy's RCLInvalidROSArgsError: unreadable --params-file, bad --ros-args
+        print(f"{NODE_NAME}: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 2
     if any(a in ("-h", "--help") for a in rest):
         print(parameters_help())
         return 0

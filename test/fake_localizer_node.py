@@ -11,6 +11,7 @@ Environment (all optional):
   FAKE_DELAY_S     seconds each registration takes (a slow localizer)
   FAKE_EXPECT_FX   fail registrations whose intrinsics do not have this fx
   FAKE_PRUNE_EVERY the fake front end prunes every N-th frame
+  FAKE_FRONTEND_FAIL_AT  the fake front end raises on the frame with this index
 """
 from __future__ import annotations
 
@@ -78,12 +79,15 @@ class FakeState:
 class FakeFrontEnd:
     def __init__(self, config):
         self.every = int(os.environ.get("FAKE_PRUNE_EVERY", "0"))
+        self.fail_at = int(os.environ.get("FAKE_FRONTEND_FAIL_AT", "-1"))
         self.frames = 0
         self.pruned = 0
         self._stamps: list[float] = []
         self.k = config.window_length
 
     def push(self, gray, stamp):
+        if read_tag(gray) == self.fail_at:
+            raise RuntimeError("fake front-end failure")
         self.frames += 1
         self._stamps = (self._stamps + [stamp])[-(self.k + 1):]
         if self.every and self.frames % self.every == 0:

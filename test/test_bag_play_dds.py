@@ -1,6 +1,7 @@
 """``egoreg bag play`` over real DDS: message types, recorded timing scaled by --rate, --restamp, --topics."""
 from __future__ import annotations
 
+import signal
 import subprocess
 import sys
 import threading
@@ -123,3 +124,17 @@ def test_shift_stamp_rewrites_only_the_header_stamp():
     out = ts.deserialize_cdr(shift_stamp(bytes(raw), 250_000_000), "geometry_msgs/msg/PoseStamped")
     assert (out.header.stamp.sec, out.header.stamp.nanosec) == (8, 150_000_000)
     assert out.header.frame_id == "map" and out.pose.position.z == 3.0
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_play_stops_cleanly_on_signals(bag, sig):
+    bag_path, _ = bag
+    p = H.start_bag_play(H.allocate_domain_id(), bag_path, wait_for_subscribers=0)
+    try:
+        time.sleep(2.0)                # interpreter start-up, then 20 frames at 10 Hz: mid-bag
+        assert p.poll() is None, p.log()
+        rc = p.stop(sig, timeout=10)
+        assert rc == 130, p.log()
+        assert "interrupted after" in p.stderr and "Traceback" not in p.stderr
+    finally:
+        p.close()

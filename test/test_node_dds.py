@@ -96,7 +96,8 @@ def test_poses_carry_image_stamps_and_match_ground_truth(tmp_path, ros_domain):
 
 
 def test_slow_localizer_drops_frames_and_corrupt_frames_are_survived(tmp_path, ros_domain):
-    """Compressed jpeg with corrupt frames, intrinsics from parameters, a 0.25 s localizer, SIGTERM."""
+    """Compressed jpeg with corrupt frames, a front-end exception, intrinsics from parameters, a 0.25 s
+    localizer, SIGTERM."""
     n, corrupt = 60, {5, 17, 30}
     cams = _trajectory(n)
     write_cameras_csv(tmp_path / "poses.csv", cams)
@@ -111,7 +112,7 @@ def test_slow_localizer_drops_frames_and_corrupt_frames_are_survived(tmp_path, r
     params = {"compressed": True, "camera_fx": FX, "max_registration_rate": 0.0}
     run = H.run_fake_replay(tmp_path / "bag", params, ros_domain, stop_signal=signal.SIGTERM,
                             env={"FAKE_POSES_CSV": tmp_path / "poses.csv", "FAKE_EXPECT_FX": FX,
-                                 "FAKE_DELAY_S": 0.25, "FAKE_PRUNE_EVERY": 4})
+                                 "FAKE_DELAY_S": 0.25, "FAKE_PRUNE_EVERY": 4, "FAKE_FRONTEND_FAIL_AT": 40})
     assert run.node_rc == 0, run.node_log
     assert "Traceback" not in run.node_log
     v = run.counters()
@@ -119,6 +120,7 @@ def test_slow_localizer_drops_frames_and_corrupt_frames_are_survived(tmp_path, r
     # them would lose ~2.5 frames per registration from its 5-deep sensor-data queue: ~40 received)
     assert v["frames_received"] >= n - 8, v
     assert v["frames_decode_failed"] == 3
+    assert v["frames_rejected"] == 1 and "front end failed on frame" in run.node_log
     assert v["frames_pruned"] == v["frames_front_end"] // 4
     assert 4 <= v["registrations"] <= 14, v
     assert v["frames_dropped"] > 20
@@ -160,6 +162,9 @@ def test_bad_parameters_and_arguments_exit_non_zero_with_a_clear_message(ros_dom
     assert "egoreg_localizer: error: bad parameter: unknown method 'bogus'" in r.stderr
     r = _real_node(["--ros-args", "-p", "ratio:=abc"], ros_domain)
     assert r.returncode == 2 and "bad parameter" in r.stderr and "Traceback" not in r.stderr
+    r = _real_node(["--ros-args", "--params-file", "/nonexistent/localizer.yaml"], ros_domain)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "egoreg_localizer: error:" in r.stderr and "/nonexistent/localizer.yaml" in r.stderr
     r = _real_node(["--frobnicate"], ros_domain)
     assert r.returncode == 2 and "unexpected arguments" in r.stderr
     r = _real_node(["--help"], ros_domain)

@@ -114,10 +114,13 @@ def _play(args) -> int:
                      wait_for_subscribers=args.wait_for_subscribers, wait_timeout_s=args.wait_timeout,
                      restamp=args.restamp)
     except KeyboardInterrupt:
-        print("egoreg bag play: interrupted", file=sys.stderr)
-        return 130
+        stats = None
     finally:
         rclpy.try_shutdown()
+    if stats is None or stats.interrupted:
+        done = f" after {stats.published} messages" if stats else ""
+        print(f"egoreg bag play: interrupted{done}", file=sys.stderr)
+        return 130
     print(f"played {args.bag}: {stats.published} messages in {stats.duration_s:.2f} s")
     return 0
 
