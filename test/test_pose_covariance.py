@@ -2,9 +2,9 @@
 
 The Monte-Carlo test is the issue's: a synthetic PnP problem with a known pose; its 2D
 observations perturbed with Gaussian noise many times; each run's pose estimated by
-pycolmap.estimate_and_refine_absolute_pose and published (camera pose in the map, ROS order,
-rotation error about the map axes); the sample covariance of the published poses compared
-with the published covariance. The same samples are also scored against the wrong
+pycolmap.estimate_and_refine_absolute_pose and turned into the node's PoseWithCovarianceStamped
+(camera pose in the map, ROS order, rotation error about the map axes); the sample covariance
+of the published poses compared with the published covariance. The same samples are also scored against the wrong
 conventions (right-multiplicative rotation, full-angle tangent, no Cauchy correction,
 body-axis rotation error), which must fail the same thresholds: the test tells them apart.
 """
@@ -17,7 +17,7 @@ from scipy.spatial.transform import Rotation
 
 from egoreg_ros.cameras import quat_to_rotmat, rotmat_to_quat
 from egoreg_ros.pose_covariance import (PYCOLMAP_LOSS_SCALE_PX, apply_pycolmap_perturbation,
-                                        cauchy_covariance_factor, published_pose_covariance, world_pose,
+                                        cauchy_covariance_factor, world_pose,
                                         world_pose_covariance)
 
 pycolmap = pytest.importorskip("pycolmap")
@@ -43,7 +43,19 @@ def _problem(seed=0):
     return rng, cam, R_cw, t_cw, uv, X_world
 
 
+def _published(q, t, cov, sigma):
+    """The message the node publishes for this pose: (camera centre, world_from_cam rotation, 6x6 covariance)."""
+    from types import SimpleNamespace
+
+    from egoreg_ros.ros_conversions import pose_msg
+    msg = pose_msg(SimpleNamespace(qvec=q, tvec=t, covariance=cov), 0, "map", keypoint_noise_px=sigma)
+    p, o = msg.pose.pose.position, msg.pose.pose.orientation
+    return (np.array([p.x, p.y, p.z]), Rotation.from_quat([o.x, o.y, o.z, o.w]).as_matrix(),
+            np.array(msg.pose.covariance).reshape(6, 6))
+
+
 def _monte_carlo(sigma, seed=0):
+    pytest.importorskip("geometry_msgs")
     rng, cam, R_cw, t_cw, uv, X = _problem(seed)
     est = pycolmap.AbsolutePoseEstimationOptions()
     est.ransac.max_error = 12.0
@@ -57,14 +69,13 @@ def _monte_carlo(sigma, seed=0):
         R = r["cam_from_world"].rotation.matrix()
         t = r["cam_from_world"].translation
         q = rotmat_to_quat(R)
-        c, q_wc = world_pose(q, t)
-        R_wc = quat_to_rotmat(q_wc)
+        c, R_wc, cov_published = _published(q, t, r["covariance"], sigma)
         dp = c - c_true
         samples["map"].append(np.r_[dp, Rotation.from_matrix(R_wc @ R_wc_true.T).as_rotvec()])
         samples["body"].append(np.r_[dp, Rotation.from_matrix(R_wc_true.T @ R_wc).as_rotvec()])
         samples["pyc_left"].append(np.r_[Rotation.from_matrix(R @ R_cw.T).as_rotvec(), t - t_cw])
         samples["pyc_right"].append(np.r_[Rotation.from_matrix(R_cw.T @ R).as_rotvec(), t - t_cw])
-        published.append(published_pose_covariance(q, t, r["covariance"], keypoint_noise_px=sigma))
+        published.append(cov_published)
         raw.append((q, t, r["covariance"]))
     return {k: np.cov(np.array(v).T) for k, v in samples.items()}, np.mean(published, axis=0), raw
 
