@@ -48,13 +48,21 @@ class LocalizerConfig:
     compressed: bool = _f(False, "Subscribe to <image_topic>/compressed (sensor_msgs/CompressedImage) "
                           "instead of raw images.", cli=False)
     camera_info_topic: str = _f("/camera/camera_info", "sensor_msgs/CameraInfo topic.", cli=False)
+    image_reliable: bool = _f(False, "Subscribe to images with reliable QoS instead of sensor-data (best effort): "
+                              "no loss of large raw images (> 0.5 MB) from reliable publishers such as "
+                              "ros2 bag play, but no match with best-effort camera drivers.", cli=False)
     map_frame_id: str = _f("map", "frame_id of published poses (the map's frame).", cli=False)
-    max_registration_rate: float = _f(10.0, "Upper bound on registrations per second (Hz).", cli=False)
+    max_registration_rate: float = _f(10.0, "Upper bound on registrations per second (Hz; 0: no limit).",
+                                       cli=False)
     camera_fx: float = _f(0.0, "Intrinsics from parameters (used when > 0 instead of CameraInfo).", cli=False)
-    camera_fy: float = _f(0.0, "See camera_fx.", cli=False)
-    camera_cx: float = _f(0.0, "See camera_fx (OpenCV pixel convention).", cli=False)
-    camera_cy: float = _f(0.0, "See camera_fx (OpenCV pixel convention).", cli=False)
+    camera_fy: float = _f(0.0, "Focal length y for camera_fx intrinsics (0: same as camera_fx).", cli=False)
+    camera_cx: float = _f(0.0, "Principal point x for camera_fx intrinsics, OpenCV pixel convention "
+                          "(0: the image centre).", cli=False)
+    camera_cy: float = _f(0.0, "Principal point y for camera_fx intrinsics, OpenCV pixel convention "
+                          "(0: the image centre).", cli=False)
     path_max_length: int = _f(1000, "Poses kept in the published nav_msgs/Path.", cli=False)
+    keypoint_noise_px: float = _f(1.0, "Assumed keypoint noise (pixels, 1 sigma) that scales the published "
+                                  "pose covariance (pycolmap's is for unit noise).", cli=False)
 
     def validate(self) -> "LocalizerConfig":
         if self.method not in METHODS:
@@ -65,6 +73,10 @@ class LocalizerConfig:
             raise ValueError("retrieval_top_k, window_length and embedding_dim must be >= 1")
         if not (0.0 < self.ratio <= 1.0):
             raise ValueError("ratio must be in (0, 1]")
+        if not self.keypoint_noise_px > 0:
+            raise ValueError("keypoint_noise_px must be > 0")
+        if self.max_registration_rate < 0 or self.path_max_length < 1:
+            raise ValueError("max_registration_rate must be >= 0 and path_max_length >= 1")
         return self
 
     @property
@@ -131,9 +143,11 @@ def _coerce(f, v):
     t = type(f.default)
     if t is bool and not isinstance(v, bool):
         raise ValueError(f"parameter {f.name} must be true/false")
-    if t is float and isinstance(v, int) and not isinstance(v, bool):
+    if t is float:
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ValueError(f"parameter {f.name} must be a number")
         return float(v)
-    if t in (int, str) and not isinstance(v, t):
+    if t in (int, str) and (not isinstance(v, t) or isinstance(v, bool)):
         raise ValueError(f"parameter {f.name} must be of type {t.__name__}")
     return v
 
