@@ -51,12 +51,13 @@ def user_errors() -> tuple:
 
 
 def _quiet_colmap(verbose: bool) -> None:
-    """COLMAP logs every step at INFO through glog; keep its warnings and errors only."""
-    try:
-        import pycolmap
-        pycolmap.logging.minloglevel = 0 if verbose else 1
-    except (ImportError, AttributeError):
-        pass
+    """COLMAP logs every step at INFO through glog; keep its warnings and errors only.
+
+    Through glog's environment variable, read when pycolmap is first imported: importing
+    pycolmap here would also install glog's signal handlers in commands that never use it
+    (``bag play`` must exit cleanly on SIGTERM)."""
+    import os
+    os.environ.setdefault("GLOG_minloglevel", "0" if verbose else "1")
 
 
 def main(argv=None) -> int:
