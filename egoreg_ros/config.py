@@ -43,6 +43,15 @@ class LocalizerConfig:
     # --- egocentric front end
     pruning_enabled: bool = _f(True, "Drop unstable frames (fast head turns, blur) before matching.")
     pruning_model: str = _f("", "Pruning classifier weights (.npz); empty: the shipped default.")
+    pruning_threshold: float = _f(0.0, "Drop a frame when P(unstable) >= this; 0: the model's own "
+                                  "threshold (0.5 for the shipped one).")
+    window_max_gap: int = _f(15, "Restart the KLT window after more than this many consecutive "
+                             "pruned frames (0: after any pruned frame).")
+    window_min_link_fraction: float = _f(0.3, "Restart the KLT window when fewer than this fraction "
+                                         "of corners track from the previous accepted frame.")
+    klt_win_size: int = _f(21, "Lucas-Kanade window side (pixels) of the KLT tracks.")
+    klt_max_level: int = _f(3, "Lucas-Kanade pyramid levels above full resolution.")
+    klt_fb_max_error_px: float = _f(1.0, "Forward-backward KLT check: largest round-trip error (pixels).")
     # --- ROS only
     image_topic: str = _f("/camera/image_raw", "sensor_msgs/Image topic.", cli=False)
     compressed: bool = _f(False, "Subscribe to <image_topic>/compressed (sensor_msgs/CompressedImage) "
@@ -65,6 +74,12 @@ class LocalizerConfig:
             raise ValueError("retrieval_top_k, window_length and embedding_dim must be >= 1")
         if not (0.0 < self.ratio <= 1.0):
             raise ValueError("ratio must be in (0, 1]")
+        if not (0.0 <= self.pruning_threshold < 1.0):
+            raise ValueError("pruning_threshold must be in [0, 1)")
+        if self.window_max_gap < 0 or not (0.0 <= self.window_min_link_fraction <= 1.0):
+            raise ValueError("window_max_gap must be >= 0 and window_min_link_fraction in [0, 1]")
+        if self.klt_win_size < 3 or self.klt_max_level < 0 or self.klt_fb_max_error_px <= 0:
+            raise ValueError("klt_win_size must be >= 3, klt_max_level >= 0, klt_fb_max_error_px > 0")
         return self
 
     @property

@@ -3,12 +3,44 @@
 The window keeps the last K+1 accepted frames; the current frame's keypoints are tracked
 back through it (forward-backward checked). Keypoints not tracked through the whole window
 are marked invalid: the temporal matcher discards them, as the paper does.
+
+Behaviour the paper leaves open, as this module decides it:
+
+* **Fewer than K+1 frames** (stream start, after a reset): :meth:`WindowSnapshot.track`
+  returns Tracks over the frames available; ``tracks.length`` says how many previous frames
+  there are (0 when the window holds only the current frame, where every keypoint is
+  trivially ``valid``). The temporal matcher needs ``tracks.length >= 1``.
+* **Pruned frames** are never pushed: the window holds accepted frames only, so tracks
+  bridge a pruned frame directly from the accepted frame after it to the one before it.
+* **Tracking lost**: every push checks that the new frame still links to the previous
+  window frame, by tracking a few corners (found at push time on a coarse copy, long side
+  :data:`LINK_LONG_SIDE`) from the previous frame into the new one with a forward-backward
+  check. If fewer than ``min_link_fraction`` of them survive (a large jump, e.g. after a run
+  of pruned frames, a cut, an occluded lens), or the frame size changed, the window restarts
+  from the new frame (an automatic reset). :meth:`SlidingWindow.push` returns whether the
+  frame was linked. A frame with too few corners to judge (< :data:`LINK_MIN_PROBES`) is
+  linked. The caller may also decide a reset itself (:meth:`SlidingWindow.reset`).
+* **Threads**: the window's state is one immutable tuple of frames that every push replaces
+  whole, so :meth:`SlidingWindow.snapshot` is O(1) and a worker thread may track against a
+  snapshot while the camera thread keeps pushing.
+
+OpenCV's Python binding of ``calcOpticalFlowPyrLK`` (5.1) accepts images only, not the
+pyramids ``buildOpticalFlowPyramid`` returns, so a pushed frame keeps its grey image (made
+read-only) and its coarse link level; the LK pyramid of each pair is built inside
+``calcOpticalFlowPyrLK`` when tracks are asked for (~0.5 ms per call, against ~10 ms for
+tracking 1000 points: the per-point iterations dominate).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
+
+LINK_LONG_SIDE = 160   # coarse copy for the per-push link check
+LINK_MAX_PROBES = 48
+LINK_MIN_PROBES = 8
+LINK_FB_MAX_ERROR = 0.5  # forward-backward error allowed in the link check, coarse pixels
 
 
 @dataclass
@@ -16,7 +48,8 @@ class Tracks:
     """KLT tracks of the current frame's keypoints through the window.
 
     positions: (K+1, N, 2) float32; positions[0] are the keypoints in the current frame T,
-               positions[p] their tracked location in frame T-p (OpenCV pixel convention)
+               positions[p] their tracked location in frame T-p (OpenCV pixel convention);
+               NaN from the frame where a keypoint's track was lost onwards
     valid:     (N,) bool; True where the keypoint was tracked through all K previous frames
     """
     positions: np.ndarray
@@ -26,3 +59,152 @@ class Tracks:
     def length(self) -> int:
         """K: number of previous frames."""
         return int(self.positions.shape[0]) - 1
+
+
+@dataclass(frozen=True)
+class WindowFrame:
+    """One accepted frame as the window keeps it (arrays are read-only)."""
+    gray: np.ndarray
+    coarse: np.ndarray       # the frame downscaled to long side LINK_LONG_SIDE
+    probes: np.ndarray       # (P, 1, 2) float32 corners in ``coarse`` for the link check
+    stamp: float | None
+    sequence: int            # push counter of the window (increases by one per accepted frame)
+
+
+@dataclass(frozen=True)
+class LKParams:
+    win_size: int = 21
+    max_level: int = 3
+    fb_max_error_px: float = 1.0
+    max_iterations: int = 30
+    epsilon: float = 0.01
+
+
+class WindowSnapshot:
+    """An immutable view of the window: frames newest first (frames[0] = the current frame T)."""
+
+    def __init__(self, frames: tuple, params: LKParams):
+        self.frames = frames
+        self.params = params
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    @property
+    def newest(self) -> WindowFrame | None:
+        return self.frames[0] if self.frames else None
+
+    def track(self, keypoints) -> Tracks:
+        """Track the newest frame's ``keypoints`` (N, 2) back through the older frames.
+
+        Step p tracks from frame T-p+1 to T-p (pyramidal LK) and back again; a point survives
+        the step when both directions converge, the round trip returns within
+        ``fb_max_error_px`` and the tracked point lies inside the image. Lost points are not
+        tracked further (NaN positions from there, valid False).
+        """
+        kp = np.asarray(keypoints, dtype=np.float32).reshape(-1, 2)
+        if not self.frames:
+            raise RuntimeError("the window is empty: push a frame before tracking")
+        n_frames, n = len(self.frames), kp.shape[0]
+        positions = np.full((n_frames, n, 2), np.nan, np.float32)
+        positions[0] = kp
+        h, w = self.frames[0].gray.shape
+        alive = np.all(np.isfinite(kp), axis=1) & _inside(kp, w, h)
+        p = self.params
+        lk = dict(winSize=(p.win_size, p.win_size), maxLevel=p.max_level,
+                  criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, p.max_iterations, p.epsilon))
+        for step in range(1, n_frames):
+            idx = np.flatnonzero(alive)
+            if idx.size == 0:
+                break
+            src, dst = self.frames[step - 1].gray, self.frames[step].gray
+            start = positions[step - 1, idx].reshape(-1, 1, 2)
+            fwd, st_f, _ = cv2.calcOpticalFlowPyrLK(src, dst, start, None, **lk)
+            back, st_b, _ = cv2.calcOpticalFlowPyrLK(dst, src, fwd, None, **lk)
+            fwd, back = fwd.reshape(-1, 2), back.reshape(-1, 2)
+            fb = np.linalg.norm(back - start.reshape(-1, 2), axis=1)
+            ok = ((st_f.ravel() == 1) & (st_b.ravel() == 1) & (fb <= p.fb_max_error_px)
+                  & _inside(fwd, w, h))
+            positions[step, idx[ok]] = fwd[ok]
+            alive[idx[~ok]] = False
+        return Tracks(positions=positions, valid=alive)
+
+
+class SlidingWindow:
+    """The last ``length + 1`` accepted frames (K = ``length`` previous frames + the current one)."""
+
+    def __init__(self, length: int = 5, win_size: int = 21, max_level: int = 3,
+                 fb_max_error_px: float = 1.0, min_link_fraction: float = 0.3):
+        if length < 1:
+            raise ValueError("window length K must be >= 1")
+        if not 0.0 <= min_link_fraction <= 1.0:
+            raise ValueError("min_link_fraction must be in [0, 1]")
+        self.length = int(length)
+        self.params = LKParams(win_size=int(win_size), max_level=int(max_level),
+                               fb_max_error_px=float(fb_max_error_px))
+        self.min_link_fraction = float(min_link_fraction)
+        self._frames: tuple = ()
+        self._sequence = 0
+        self.last_link_fraction = float("nan")  # of the last push (NaN: nothing to link to)
+
+    def __len__(self) -> int:
+        return len(self._frames)
+
+    def reset(self) -> None:
+        """Drop every frame (tracking lost): the next push starts a new window."""
+        self._frames = ()
+
+    def push(self, gray: np.ndarray, stamp: float | None = None) -> bool:
+        """Add an accepted frame; returns True if it linked to the previous frame, False if the
+        window (re)started with it (empty window, size change or tracking lost)."""
+        gray = np.asarray(gray)
+        if gray.ndim != 2 or gray.dtype != np.uint8 or gray.size == 0:
+            raise ValueError(f"push expects an 8-bit grey image, got {gray.dtype} {gray.shape}")
+        gray = gray.copy()
+        gray.setflags(write=False)
+        coarse = _downscale(gray, LINK_LONG_SIDE)
+        probes = cv2.goodFeaturesToTrack(coarse, LINK_MAX_PROBES, 0.01, max(2.0, max(coarse.shape) / 16))
+        probes = np.zeros((0, 1, 2), np.float32) if probes is None else probes.astype(np.float32)
+        coarse.setflags(write=False)
+        probes.setflags(write=False)
+        frame = WindowFrame(gray, coarse, probes, stamp, self._sequence)
+        self._sequence += 1
+        frames = self._frames
+        linked = bool(frames) and frames[0].gray.shape == gray.shape and self._links(frames[0], frame)
+        self._frames = (frame,) + frames[:self.length] if linked else (frame,)
+        return linked
+
+    def _links(self, prev: WindowFrame, cur: WindowFrame) -> bool:
+        n = prev.probes.shape[0]
+        if n < LINK_MIN_PROBES:
+            self.last_link_fraction = float("nan")
+            return True
+        lk = dict(winSize=(9, 9), maxLevel=2,
+                  criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.03))
+        fwd, st_f, _ = cv2.calcOpticalFlowPyrLK(prev.coarse, cur.coarse, prev.probes, None, **lk)
+        back, st_b, _ = cv2.calcOpticalFlowPyrLK(cur.coarse, prev.coarse, fwd, None, **lk)
+        fb = np.linalg.norm((back - prev.probes).reshape(-1, 2), axis=1)
+        h, w = cur.coarse.shape
+        ok = (st_f.ravel() == 1) & (st_b.ravel() == 1) & (fb <= LINK_FB_MAX_ERROR) & _inside(fwd.reshape(-1, 2), w, h)
+        self.last_link_fraction = float(ok.mean())
+        return self.last_link_fraction >= self.min_link_fraction
+
+    def snapshot(self) -> WindowSnapshot:
+        """The window as it is now, immutable; safe to track against from another thread."""
+        return WindowSnapshot(self._frames, self.params)
+
+    def track(self, keypoints) -> Tracks:
+        """Tracks of the newest pushed frame's keypoints (see :meth:`WindowSnapshot.track`)."""
+        return self.snapshot().track(keypoints)
+
+
+def _inside(pts: np.ndarray, w: int, h: int) -> np.ndarray:
+    return (pts[:, 0] >= 0) & (pts[:, 0] <= w - 1) & (pts[:, 1] >= 0) & (pts[:, 1] <= h - 1)
+
+
+def _downscale(gray: np.ndarray, long_side: int) -> np.ndarray:
+    h, w = gray.shape
+    s = long_side / max(h, w)
+    if s >= 1.0:
+        return gray.copy()
+    return cv2.resize(gray, (max(1, round(w * s)), max(1, round(h * s))), interpolation=cv2.INTER_AREA)

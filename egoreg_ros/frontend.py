@@ -1,0 +1,100 @@
+"""The egocentric front end: frame pruning + the K+1-frame KLT window over a frame stream.
+
+This is what runs at camera rate, per frame, in ``egoreg register`` on sequences and in the
+ROS node's camera callback: :meth:`FrontEnd.push` decides keep/prune
+(:class:`~egoreg_ros.pruning.FramePruner`) and pushes kept frames into the
+:class:`~egoreg_ros.window.SlidingWindow`. Registration runs at its own pace on a worker:
+it takes the :class:`FrameState` of a kept frame (or :meth:`FrontEnd.snapshot`) and tracks
+that frame's keypoints back through the snapshot, while the camera thread keeps pushing.
+
+Window restarts: when more than ``window_max_gap`` consecutive frames were pruned, and
+whenever the window itself finds the new frame does not link to the previous accepted one
+(see :mod:`egoreg_ros.window`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import LocalizerConfig
+from .pruning import FramePruner, PruneDecision, to_gray
+from .window import SlidingWindow, WindowSnapshot
+
+_KEPT_UNCLASSIFIED = PruneDecision(True, 0.0, "pruning disabled")
+
+
+@dataclass(frozen=True)
+class FrameState:
+    """The front end's verdict on one frame.
+
+    index:     0-based position of the frame in the stream (pruned frames count)
+    stamp:     the stamp given to push (seconds, or None)
+    decision:  the pruning decision (``keep``, ``score`` = P(unstable), ``reason``)
+    reset:     the window restarted at this frame (first frame, tracking lost, long gap)
+    snapshot:  the window right after this frame was pushed, newest = this frame; None if pruned
+    """
+    index: int
+    stamp: float | None
+    decision: PruneDecision
+    reset: bool
+    snapshot: WindowSnapshot | None
+
+    @property
+    def keep(self) -> bool:
+        return self.decision.keep
+
+    @property
+    def window_size(self) -> int:
+        """Frames in the window with this one (0 when pruned); tracks.length = window_size - 1."""
+        return len(self.snapshot) if self.snapshot is not None else 0
+
+
+class FrontEnd:
+    """Pruning + sliding window for one frame stream (one camera)."""
+
+    def __init__(self, config: LocalizerConfig):
+        self.config = config
+        self.pruner = (FramePruner(config.pruning_model or None, config.pruning_threshold or None)
+                       if config.pruning_enabled else None)
+        self.window = SlidingWindow(length=config.window_length, win_size=config.klt_win_size,
+                                    max_level=config.klt_max_level,
+                                    fb_max_error_px=config.klt_fb_max_error_px,
+                                    min_link_fraction=config.window_min_link_fraction)
+        self.frames = 0   # frames pushed
+        self.pruned = 0   # of which pruned
+        self.resets = 0   # window restarts, the first frame's included
+        self._gap = 0     # consecutive pruned frames just before the next push
+
+    def push(self, gray: np.ndarray, stamp: float | None = None) -> FrameState:
+        """Process one camera frame (8-bit grey; BGR is converted)."""
+        gray = to_gray(gray)
+        index = self.frames
+        self.frames += 1
+        decision = self.pruner.update(gray) if self.pruner is not None else _KEPT_UNCLASSIFIED
+        if not decision.keep:
+            self.pruned += 1
+            self._gap += 1
+            return FrameState(index, stamp, decision, False, None)
+        if self._gap > self.config.window_max_gap:
+            self.window.reset()
+        self._gap = 0
+        linked = self.window.push(gray, stamp)
+        if not linked:
+            self.resets += 1
+        return FrameState(index, stamp, decision, not linked, self.window.snapshot())
+
+    def snapshot(self) -> WindowSnapshot:
+        """The window now (newest = the last kept frame), for a worker thread."""
+        return self.window.snapshot()
+
+    def reset(self) -> None:
+        """Forget the stream (e.g. a new camera or a jump in a bag): pruner and window restart."""
+        if self.pruner is not None:
+            self.pruner.reset()
+        self.window.reset()
+        self._gap = 0
+
+    @property
+    def kept(self) -> int:
+        return self.frames - self.pruned
