@@ -19,8 +19,9 @@ Per frame, a 145-value descriptor of apparent motion and blur:
     the mean magnitude contribution of direction k, in the same fraction-of-long-side unit).
   That is values [16 c : 16 c + 8] = magnitude bins and [16 c + 8 : 16 c + 16] = orientation
   bins of cell c, 144 in all.
-* Value 144: the Crete-Roffet no-reference blur measure (:func:`blur_measure`) of the
-  full-resolution frame.
+* Value 144: the Crete-Roffet no-reference blur measure (:func:`blur_measure`) of the frame
+  at (at most) :data:`BLUR_LONG_SIDE` = 640 px on its longer side: blur is measured in pixels,
+  so a fixed resolution keeps the value comparable across cameras (and bounds its cost).
 
 A linear one-vs-all classifier (:class:`LinearClassifier`: L2-regularised logistic
 regression on standardised features, fitted with scipy) turns them into P(unstable);
@@ -45,12 +46,13 @@ MAGNITUDE_EDGES = np.array([0.0, 1 / 400, 1 / 200, 1 / 100, 1 / 50, 1 / 25, 2 / 
 # Farneback: pyr_scale, levels, winsize, iterations, poly_n, poly_sigma, flags
 FARNEBACK_PARAMS = (0.5, 3, 15, 3, 5, 1.2, 0)
 BLUR_FILTER_TAPS = 9  # Crete-Roffet's strong low-pass filter: 1/9 [1 ... 1]
+BLUR_LONG_SIDE = 640
 N_FLOW_FEATURES = GRID * GRID * 2 * N_BINS  # 144
 N_FEATURES = N_FLOW_FEATURES + 1            # 145
 # Written into every model: a model trained on other features is refused at load time.
 FEATURE_SPEC = (f"pruning-v1 flow=farneback{FARNEBACK_PARAMS} long_side={FLOW_LONG_SIDE} "
                 f"grid={GRID} bins={N_BINS} mag_edges=doubling(1/400..4/25)/long_side "
-                f"orient=centred45 blur=crete-roffet{BLUR_FILTER_TAPS}")
+                f"orient=centred45 blur=crete-roffet{BLUR_FILTER_TAPS}@{BLUR_LONG_SIDE}")
 MODEL_FORMAT_VERSION = 1
 UNSTABLE = 1  # the label of unstable frames (labels.csv ``unstable`` column)
 
@@ -156,7 +158,7 @@ def pruning_features(prev_gray: np.ndarray, gray: np.ndarray) -> np.ndarray:
 
 def _features_from_small(prev_small, small, gray) -> np.ndarray:
     hist = flow_histograms(farneback_flow(prev_small, small))
-    return np.concatenate([hist, np.float32([blur_measure(gray)])])
+    return np.concatenate([hist, np.float32([blur_measure(downscale_long_side(gray, BLUR_LONG_SIDE))])])
 
 
 # ---------------------------------------------------------------- classifier

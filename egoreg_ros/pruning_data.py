@@ -1,24 +1,25 @@
 """Labelled head-motion sequences for training and testing the pruning classifier.
 
-A head-mounted camera that only rotates (head turns, walking shake) in front of a 360-degree
-cylindrical panorama: the panorama is a real photograph (or a procedural texture) tiled with
-mirror copies, the camera an ideal pinhole at its centre, so every frame is an exact view
-(``cv2.remap`` of the cylinder) and its motion is known. The procedural texture is drawn at
-the panorama's full size; a photograph is mirror-tiled (seams are mirror lines). Motion blur is rendered physically:
-the frame is the mean of sub-frame views over the exposure time. Each frame is labelled by
-construction:
+A head-mounted pinhole camera in a street: two textured walls, a textured ground plane and,
+above the walls, a 360-degree cylindrical panorama at infinity as the sky. Textures are a
+real photograph (mirror-tiled for the panorama: its seams are mirror lines) or procedural.
+Every frame is an exact ray-cast view (``cv2.remap``) and its motion is known. The camera
+stands, walks (0.8-2 m/s) or rides (4-15 m/s) along the street, looking ahead; the head
+motion on top is a chain of segments: steady (slow pan with jitter), fast head turn (sin^2
+speed profile, 100-350 deg/s peak) and walking shake (oscillating pitch/yaw). Motion blur is
+rendered physically: a frame is the mean of sub-frame views over its exposure time
+(log-uniform in 1/1000..1/50 s per sequence). Each frame is labelled by construction:
 
-* ``angular_speed_deg_s``: rotation angle from the previous frame x frame rate;
-* ``blur_px``: the longest image path a scene point sweeps during the exposure;
-* ``unstable`` = 1 when angular speed >= :data:`UNSTABLE_SPEED_DEG_S` or blur >=
-  :data:`UNSTABLE_BLUR_PX`.
+* ``angular_speed_deg_s``: rotation angle from the previous frame x frame rate (30 Hz);
+* ``blur_px``: the median (over the frame) image path a scene point sweeps during the exposure;
+* ``unstable`` = 1 when angular speed >= :data:`UNSTABLE_SPEED_DEG_S` (60) or blur >=
+  :data:`UNSTABLE_BLUR_PX` (5 px).
 
-The head motion is a chain of segments: steady (slow pan with jitter), fast head turn
-(sin^2 speed profile, 100-350 deg/s peak) and walking shake (oscillating pitch/yaw).
-``images_night/`` holds the same frames darkened with sensor noise (same labels).
-Output layout, as ``egoreg synth`` writes it: ``<seq>/images/``, ``images_night/``,
-``cameras.csv`` (world-to-camera rotation, zero translation) and ``labels.csv``.
-Deterministic for a given seed and source image.
+So a sharp frame of a fast ride (large parallax flow, no rotation) is stable, a fast head
+turn is not. ``images_night/`` holds the same frames darkened with sensor noise (same
+labels). Output layout, as ``egoreg synth`` writes it: ``<seq>/images/``, ``images_night/``,
+``cameras.csv`` (world-to-camera poses) and ``labels.csv``. Deterministic for a given seed
+and source image.
 """
 from __future__ import annotations
 
@@ -182,8 +183,8 @@ class StreetCamera:
         self.rays = (np.stack([(u - (width - 1) / 2) / focal, (v - (height - 1) / 2) / focal,
                                np.ones_like(u)], axis=-1).reshape(-1, 3))
         self._ray_xyz = tuple(np.ascontiguousarray(self.rays[:, i].reshape(height, width)) for i in range(3))
-        step_y, step_x = max(1, height // 4), max(1, width // 4)
-        self.samples = self.rays.reshape(height, width, 3)[::step_y, ::step_x].reshape(-1, 3).astype(np.float64)
+        sy, sx = np.linspace(0, height - 1, 9).round().astype(int), np.linspace(0, width - 1, 9).round().astype(int)
+        self.samples = self.rays.reshape(height, width, 3)[sy][:, sx].reshape(-1, 3).astype(np.float64)
 
     @property
     def K(self) -> np.ndarray:
@@ -224,9 +225,11 @@ class StreetCamera:
         sky = cv2.remap(self.sky, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
         return np.where(kind == 0, wall, np.where(kind == 1, ground, sky))
 
-    def sample_paths(self, poses) -> float:
-        """Longest image path (pixels) that a scene point seen at a sample pixel of the last pose
-        sweeps over the poses (R_cw, pos) of one exposure."""
+    def sample_paths(self, poses) -> tuple[float, float]:
+        """Motion-blur length of a frame, (median, max) over a 9x9 grid of sample pixels of the
+        last pose of the image path (pixels) that the scene point seen there sweeps over the
+        poses (R_cw, pos) of one exposure. The label uses the median: under forward motion the
+        ground at the image corners streaks while most of the frame stays sharp."""
         R_end, p_end = poses[-1]
         d = self.samples @ R_end.T
         t, kind = self._hit(d[:, 0], d[:, 1], d[:, 2], p_end)
@@ -239,7 +242,7 @@ class StreetCamera:
             if prev is not None:
                 path += np.linalg.norm(uv - prev, axis=1)
             prev = uv
-        return float(path.max())
+        return float(np.median(path)), float(path.max())
 
 
 def render_frames(cam: StreetCamera, angles: np.ndarray, positions: np.ndarray, exposure: float):
@@ -252,9 +255,9 @@ def render_frames(cam: StreetCamera, angles: np.ndarray, positions: np.ndarray, 
     for i in range(n_frames):
         k_end = (i + 1) * SUBSTEPS_PER_FRAME
         poses = [(camera_to_world(*angles[k]), positions[k]) for k in range(max(0, k_end - n_exp), k_end + 1)]
-        blur_px = cam.sample_paths(poses)
-        # render about one sub-view per pixel of blur (at least the exposure's end)
-        n_views = int(np.clip(math.ceil(blur_px), 1, len(poses)))
+        blur_px, blur_max = cam.sample_paths(poses)
+        # render about one sub-view per pixel of the longest streak (at least the exposure's end)
+        n_views = int(np.clip(math.ceil(blur_max), 1, len(poses)))
         pick = np.unique(np.linspace(0, len(poses) - 1, n_views).round().astype(int))
         acc = np.zeros((cam.height, cam.width), np.float32)
         for j in pick:
@@ -293,12 +296,13 @@ def make_sequence(out_dir, seed: int, n_frames: int = 150, size=(640, 480), foca
     focal = 450.0 * size[0] / 640 if focal is None else focal
     cam = random_street(rng, size, focal, source)
     angles = head_motion(n_frames, rng)
-    angles[:, 0] += rng.choice([0.0, np.pi]) + rng.uniform(-0.3, 0.3)  # look along the street, either way
+    heading = rng.choice([0.0, np.pi])                # walk up or down the street, looking ahead
+    angles[:, 0] += heading + rng.uniform(-0.3, 0.3)
     sub_dt = 1.0 / (FPS * SUBSTEPS_PER_FRAME)
-    z = np.cumsum(travel_speed(n_frames, rng)) * sub_dt
+    z = np.cos(heading) * np.cumsum(travel_speed(n_frames, rng)) * sub_dt
     x0 = rng.uniform(-0.6, 0.6) * cam.half_width
     positions = np.stack([np.full_like(z, x0), np.zeros_like(z), z], axis=1)
-    exposure = rng.uniform(1 / 250, 1 / 50)
+    exposure = float(np.exp(rng.uniform(np.log(1 / 1000), np.log(1 / 50))))
     night_gain, night_noise = rng.uniform(0.2, 0.4), rng.uniform(2.0, 5.0)
     (out / "images").mkdir(parents=True, exist_ok=True)
     if night:

@@ -10,8 +10,9 @@ from scipy.ndimage import uniform_filter1d
 
 from egoreg_ros import pruning as P
 from egoreg_ros.io_utils import InputError
-from egoreg_ros.pruning_data import (SUBSTEPS_PER_FRAME, StreetCamera, procedural_texture,
-                                     render_frames)
+from egoreg_ros.pruning_data import procedural_texture
+
+from _synthetic import still_vs_fast_model, synthetic_features
 
 
 def cell(values: np.ndarray, c: int):
@@ -138,26 +139,6 @@ def test_blur_measure_uniform_image_is_maximal():
 
 
 # ---------------------------------------------------------------- classifier
-def _street(seed: int) -> StreetCamera:
-    rng = np.random.default_rng(seed)
-    return StreetCamera(procedural_texture(384, 512, rng), procedural_texture(512, 512, rng),
-                        procedural_texture(768, 2048, rng), 320, 240, 225.0, half_width=6.0,
-                        cam_height=1.6, wall_height=10.0, px_per_m=80.0)
-
-
-def synthetic_features(seed: int, yaw_rate_deg_s: float, n_frames: int = 10, exposure: float = 1 / 60):
-    """Features and labels of a constant-yaw-rate sequence in a synthetic street (first frame dropped)."""
-    cam = _street(seed)
-    n = n_frames * SUBSTEPS_PER_FRAME + 1
-    t = np.arange(n) / (30.0 * SUBSTEPS_PER_FRAME)
-    angles = np.stack([math.radians(yaw_rate_deg_s) * t, np.zeros(n), np.zeros(n)], axis=1)
-    positions = np.zeros((n, 3))
-    frames = list(render_frames(cam, angles, positions, exposure))
-    X = np.array([P.pruning_features(a[0], b[0]) for a, b in zip(frames[:-1], frames[1:])])
-    speeds = np.array([f[3] for f in frames[1:]])
-    return X, speeds
-
-
 def test_classifier_separates_still_from_fast_turn():
     X_still, v_still = synthetic_features(10, 0.0)
     X_fast, v_fast = synthetic_features(11, 250.0)
@@ -239,11 +220,7 @@ def test_save_load_roundtrip_and_errors(tmp_path):
 
 # ---------------------------------------------------------------- the stream
 def test_frame_pruner_stream(tmp_path):
-    X_still, _ = synthetic_features(30, 0.0)
-    X_fast, _ = synthetic_features(31, 250.0)
-    m = P.LinearClassifier().fit(np.concatenate([X_still, X_fast]),
-                                 np.r_[np.zeros(len(X_still)), np.ones(len(X_fast))])
-    m.save(tmp_path / "m.npz")
+    still_vs_fast_model().save(tmp_path / "m.npz")
     pruner = P.FramePruner(tmp_path / "m.npz")
     tex = procedural_texture(300, 400, np.random.default_rng(5))
     d0 = pruner.update(tex[:240, :320])

@@ -126,6 +126,8 @@ def evaluate(seqs, model_path=None, threshold=None, size=None):
 
 def _eval(args) -> int:
     from ..pruning_data import find_sequences, precision_recall
+    if args.threshold is not None and not 0.0 < args.threshold < 1.0:
+        raise CliError(f"--threshold must be in (0, 1), got {args.threshold}")
     seqs = find_sequences(args.sequences, args.images)
     results = evaluate(seqs, args.model, args.threshold)
     all_t, all_p, all_times = [], [], []
