@@ -24,6 +24,8 @@ def register(sub) -> None:
     p.add_argument("--track-points", type=int, default=1000,
                    help="corners tracked back through the window per kept frame (default: 1000; 0: skip)")
     p.add_argument("--track-every", type=int, default=10, help="measure tracking on every N-th kept frame")
+    p.add_argument("--threads", type=int, default=0,
+                   help="OpenCV threads (cv2.setNumThreads; default 0: leave OpenCV's default)")
     p.set_defaults(func=run)
 
 
@@ -33,6 +35,8 @@ def run(args) -> int:
     from ..config import LocalizerConfig
     from ..frontend import FrontEnd
     from ..pruning_data import find_sequences, iter_frames, precision_recall
+    if args.threads > 0:
+        cv2.setNumThreads(args.threads)
     seqs = find_sequences(args.sequences, args.images)
     cfg = LocalizerConfig(pruning_model=args.model, window_length=args.window_length).validate()
     total, prune_t, track_t = [], [], []
