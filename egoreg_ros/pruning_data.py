@@ -186,10 +186,6 @@ class StreetCamera:
         sy, sx = np.linspace(0, height - 1, 9).round().astype(int), np.linspace(0, width - 1, 9).round().astype(int)
         self.samples = self.rays.reshape(height, width, 3)[sy][:, sx].reshape(-1, 3).astype(np.float64)
 
-    @property
-    def K(self) -> np.ndarray:
-        return np.array([[self.focal, 0, (self.width - 1) / 2], [0, self.focal, (self.height - 1) / 2], [0, 0, 1]])
-
     def _hit(self, dx, dy, dz, pos):
         """Ray parameter of the first surface hit (inf: sky) and which surface (0 wall, 1 ground, 2 sky)."""
         inf = np.float32(np.inf)

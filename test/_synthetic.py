@@ -2,8 +2,6 @@
 egoreg_ros.pruning_data with a chosen yaw-rate profile (labels by construction)."""
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from egoreg_ros import pruning as P
