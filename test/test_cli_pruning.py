@@ -54,7 +54,7 @@ def test_train_then_eval(sequences, tmp_path, capsys):
                  "--csv", str(csv_path)]) == 0
     out = capsys.readouterr().out
     line = next(l for l in out.splitlines() if l.startswith("b:"))
-    # 8 turning frames of 17 scored (the first frame is not); the ones at the turns' edges
+    # 9 turning frames of 17 scored (the first frame is not); the ones at the turns' edges
     # are the hard ones, the model must get most of them
     prec = float(line.split("precision ")[1].split()[0])
     rec = float(line.split("recall ")[1].split()[0])
