@@ -1,13 +1,13 @@
 # Parameters of the egoreg_localizer node (ROS 2 params file).
 #   ros2 run egoreg_ros localizer --ros-args --params-file config/localizer.yaml
-# Each value is the default of egoreg_ros.config.LocalizerConfig (a test keeps them equal);
+# Each value is the default of egoreg_ros.config.LocalizerConfig (a test keeps them equal;
+# regenerate with `python -m egoreg_ros.config > config/localizer.yaml`);
 # set map_path to the map folder made by `egoreg map build`.
 egoreg_localizer:
   ros__parameters:
     # Localization map folder (made by `egoreg map build`).
     map_path: ""
-    # Matcher: sift (baseline), torki, eq4, sp, sp_temp (the paper's full method), xfeat,
-    # xfeat_lg.
+    # Matcher: sift (baseline), torki, eq4, sp, sp_temp (the paper's full method), xfeat, xfeat_lg.
     method: "sift"
     # Feature family for the embedding variants (sift or xfeat); empty: the method's own (sift for
     # the paper's variants).
@@ -39,6 +39,20 @@ egoreg_localizer:
     pruning_enabled: true
     # Pruning classifier weights (.npz); empty: the shipped default.
     pruning_model: ""
+    # Drop a frame when P(unstable) >= this; 0: the model's own threshold (0.5 for the shipped one).
+    pruning_threshold: 0.0
+    # Restart the KLT window after more than this many consecutive pruned frames (0: after any
+    # pruned frame).
+    window_max_gap: 15
+    # Restart the KLT window when fewer than this fraction of corners track from the previous
+    # accepted frame.
+    window_min_link_fraction: 0.3
+    # Lucas-Kanade window side (pixels) of the KLT tracks.
+    klt_win_size: 21
+    # Lucas-Kanade pyramid levels above full resolution.
+    klt_max_level: 3
+    # Forward-backward KLT check: largest round-trip error (pixels).
+    klt_fb_max_error_px: 1.0
     # sensor_msgs/Image topic.
     image_topic: "/camera/image_raw"
     # Subscribe to <image_topic>/compressed (sensor_msgs/CompressedImage) instead of raw images.
@@ -63,6 +77,6 @@ egoreg_localizer:
     camera_cy: 0.0
     # Poses kept in the published nav_msgs/Path.
     path_max_length: 1000
-    # Assumed keypoint noise (pixels, 1 sigma) that scales the published pose covariance
-    # (pycolmap's is for unit noise).
+    # Assumed keypoint noise (pixels, 1 sigma) that scales the published pose covariance (pycolmap's
+    # is for unit noise).
     keypoint_noise_px: 1.0

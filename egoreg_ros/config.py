@@ -167,5 +167,28 @@ def _coerce(f, v):
     return v
 
 
+def params_yaml(node_name: str = "egoreg_localizer") -> str:
+    """config/localizer.yaml, generated from the dataclass: every field with its help as a
+    comment and its default (``python -m egoreg_ros.config > config/localizer.yaml``)."""
+    import json
+    import textwrap
+    out = ["# Parameters of the egoreg_localizer node (ROS 2 params file).",
+           "#   ros2 run egoreg_ros localizer --ros-args --params-file config/localizer.yaml",
+           "# Each value is the default of egoreg_ros.config.LocalizerConfig (a test keeps them equal;",
+           "# regenerate with `python -m egoreg_ros.config > config/localizer.yaml`);",
+           "# set map_path to the map folder made by `egoreg map build`.",
+           f"{node_name}:", "  ros__parameters:"]
+    for f in fields(LocalizerConfig):
+        for line in textwrap.wrap(f.metadata["help"], 94, break_on_hyphens=False):
+            out.append(f"    # {line}")
+        v = f.default
+        out.append(f"    {f.name}: {json.dumps(v) if not isinstance(v, bool) else str(v).lower()}")
+    return "\n".join(out) + "\n"
+
+
 def field_help(name: str) -> str:
     return next(f.metadata["help"] for f in fields(LocalizerConfig) if f.name == name)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    print(params_yaml(), end="")

@@ -98,9 +98,9 @@ def _register_one(localizer: Localizer, fr: Frame, intrinsics, frontend) -> tupl
     if frontend is not None:
         state = frontend.push(fr.image, fr.stamp)
         if not state.keep:
-            return PoseRow(fr.name, cam, False, status=f"pruned: {state.reason}"), None
+            return PoseRow(fr.name, cam, False, status=f"pruned: {state.decision.reason}"), None
         if localizer.needs_tracks:
-            window = frontend.snapshot()
+            window = state.snapshot
     res = localizer.localize(fr.image, cam, window=window, name=fr.name, intrinsics_known=known)
     if not res.success:
         return PoseRow(fr.name, cam, False, res.num_inliers, res.time_s, None, res.num_matches,

@@ -61,6 +61,16 @@ def video_frames(path) -> Iterator[Frame]:
 
 
 def bag_frames(path, topic: str | None = None) -> Iterator[Frame]:
+    """A rosbag2's image topic; undecodable messages come out as frames with an error."""
     from .bag import iter_bag_frames
-    for stamp_ns, gray, cam, name, error in iter_bag_frames(path, topic):
-        yield Frame(name, stamp_ns * 1e-9, gray, error or "", cam)
+    skipped: list[tuple[int, str]] = []
+
+    def pending():
+        while skipped:
+            stamp, reason = skipped.pop(0)
+            yield Frame(str(stamp), stamp * 1e-9, None, reason)
+
+    for bf in iter_bag_frames(path, topic, on_skip=lambda stamp, reason: skipped.append((stamp, reason))):
+        yield from pending()
+        yield Frame(bf.name, bf.stamp_ns * 1e-9, bf.gray, "", bf.camera)
+    yield from pending()

@@ -38,3 +38,8 @@ def test_the_ros_documentation_lists_every_parameter():
     doc = (YAML.parents[1] / "docs" / "ROS.md").read_text()
     missing = [f.name for f in fields(LocalizerConfig) if f"| `{f.name}` |" not in doc]
     assert not missing, f"docs/ROS.md parameter table lacks {missing}"
+
+
+def test_yaml_is_the_generated_one():
+    from egoreg_ros.config import params_yaml
+    assert YAML.read_text() == params_yaml(), "regenerate: python -m egoreg_ros.config > config/localizer.yaml"

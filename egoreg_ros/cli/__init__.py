@@ -39,15 +39,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def user_errors() -> tuple:
-    from ..io_utils import InputError
     from ..cameras import CamerasFileError
-    errs = [CliError, InputError, CamerasFileError, FileNotFoundError]
-    try:
-        from ..map.format import MapError
-        errs.append(MapError)
-    except ImportError:
-        pass
-    return tuple(errs)
+    from ..io_utils import InputError
+    from ..map.format import MapError
+    return (CliError, InputError, CamerasFileError, MapError, FileNotFoundError)
 
 
 def _quiet_colmap(verbose: bool) -> None:
