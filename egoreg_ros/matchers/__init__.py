@@ -6,6 +6,8 @@ from .base import DbImage, Matcher, QueryFrame, SequenceRequiredError  # noqa: F
 # method name -> (module, class). Imported lazily: learned matchers need torch.
 _REGISTRY = {
     "sift": ("nearest_neighbor", "RatioTestMatcher"),
+    "xfeat": ("learned", "XFeatMNNMatcher"),
+    "xfeat_lg": ("learned", "LighterGlueMatcher"),
 }
 
 

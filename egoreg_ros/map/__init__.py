@@ -1,0 +1,1 @@
+"""The localization map: building, storing and loading it."""
