@@ -3,7 +3,7 @@
 Ground truth is a known homography: an image and its warp. The image is a procedural
 texture made here (always runs) and a real facade photo from the shared data (skips
 without it). Bars were set from measurement with 1024 keypoints at 640 px (docs/
-BENCHMARKS.md, "Learned features (XFeat)"): on the texture 0.77-0.80 of the xfeat and
+BENCHMARKS.md, "Learned features (XFeat)"): on the texture 0.74-0.78 of the xfeat and
 0.98 of the xfeat_lg matches land within 3 px of the truth, on the castle photo 0.64 and
 0.86; the bars leave a margin below those, and a warp of an unrelated texture stays near 0.
 """
@@ -99,8 +99,22 @@ def test_lighterglue_weights_and_no_global_side_effect():
         assert torch.equal(p, stored["matcher." + name]), name
 
 
+def test_models_load_without_network(monkeypatch):
+    """Building both models touches no socket and no hub download."""
+    import socket
+
+    def refuse(*a, **k):
+        raise AssertionError("network access while loading weights")
+
+    monkeypatch.setattr(socket.socket, "connect", refuse)
+    monkeypatch.setattr(torch.hub, "download_url_to_file", refuse)
+    monkeypatch.setattr(torch.hub, "load_state_dict_from_url", refuse)
+    monkeypatch.setattr(xf, "_MODELS", {})   # build afresh; the cached models are put back after
+    assert xf.load_xfeat() is not None and xf.load_lighterglue() is not None
+
+
 def test_missing_weights_file_is_a_clear_error(tmp_path):
-    with pytest.raises(xf.XFeatWeightsError) as e:
+    with pytest.raises(xf.XFeatUnavailable) as e:
         xf.load_xfeat(weights_dir=tmp_path)
     msg = str(e.value)
     assert str(tmp_path / xf.XFEAT_WEIGHTS) in msg and "pip install" in msg and "never downloaded" in msg

@@ -1,0 +1,67 @@
+#!/usr/bin/env python3
+"""Private measuring script: XFeat extraction and matching time on an overlapping map pair.
+
+Registration matches a query against each retrieved map image, and map building matches
+neighbouring map images for the XFeat triangulation: this times that case (most points
+matchable) per configuration, the fastest of --repeat runs (the machine is shared):
+
+    PYTHONPATH=$PWD python tools/measure_xfeat_speed.py \
+        --pair /work/shared/data/registration/castle-P30/images/0000.jpg \
+               /work/shared/data/registration/castle-P30/images/0002.jpg
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from egoreg_ros.features import get_extractor  # noqa: E402
+from egoreg_ros.io_utils import read_gray  # noqa: E402
+from egoreg_ros.matchers import DbImage, QueryFrame, get_matcher  # noqa: E402
+
+
+def fastest(fn, repeat):
+    best, out = float("inf"), None
+    for _ in range(repeat):
+        t = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t)
+    return best, out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--pair", nargs=2, type=Path, required=True)
+    ap.add_argument("--threads", nargs="+", type=int, default=[1, 2])
+    ap.add_argument("--sizes", nargs="+", type=int, default=[640, 1024])
+    ap.add_argument("--keypoints", nargs="+", type=int, default=[1024, 2048, 4096])
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args(argv)
+    a, b = (read_gray(p) for p in args.pair)
+    print("| threads | size | max kp | kp | extract s/image | xfeat (MNN) s | xfeat_lg s | MNN matches | LG matches |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for threads in args.threads:
+        mnn, lg = get_matcher("xfeat"), get_matcher("xfeat_lg", num_threads=threads)
+        for size in args.sizes:
+            for n in args.keypoints:
+                ex = get_extractor("xfeat", num_threads=threads, max_image_size=size, max_keypoints=n)
+                ex.extract(a)  # warm-up
+                t_ex, fa = fastest(lambda: ex.extract(a), args.repeat)
+                fb = ex.extract(b)
+                q, db = QueryFrame(a, fa), DbImage("b", fb, np.full(len(fb), -1))
+                lg.match(q, db)  # warm-up
+                t_mnn, m_mnn = fastest(lambda: mnn.match(q, db), args.repeat)
+                t_lg, m_lg = fastest(lambda: lg.match(q, db), args.repeat)
+                print(f"| {threads} | {size} | {n} | {len(fa)} | {t_ex:.3f} | {t_mnn:.3f} | {t_lg:.2f} | "
+                      f"{len(m_mnn)} | {len(m_lg)} |")
+                sys.stdout.flush()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
