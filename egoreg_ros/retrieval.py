@@ -9,6 +9,7 @@ descriptors (SIFT 128-d, XFeat 64-d).
 Why not pycolmap.VisualIndex: in pycolmap 4.2.1 its ``query(options, descriptors, out)``
 takes the result list by value; it builds and indexes, but the list stays empty in Python
 (checked: 5 indexed images, query returns nothing). So the vocabulary is our own.
+The idf is smoothed (log((1+N)/(1+N_w)) + 1) so that small maps keep informative vectors.
 The vocabulary is trained on the map's own database descriptors (not a shipped generic
 set): the manifest records this.
 """
@@ -90,7 +91,9 @@ class RetrievalIndex:
         counts = sp.vstack([_word_counts(vocabulary.assign(d), W) for d in descriptors_per_image]).tocsr()
         n = counts.shape[0]
         df = np.asarray((counts > 0).sum(axis=0)).ravel()
-        idf = np.log(n / np.maximum(df, 1)).astype(np.float32)
+        # smoothed idf: Philbin's log(N / N_w) is zero for a word seen in every image, which
+        # on a small map (a handful of images) zeroes most of the vector
+        idf = (np.log((1.0 + n) / (1.0 + df)) + 1.0).astype(np.float32)
         idf[df == 0] = 0.0
         return cls(vocabulary, idf, _tfidf(counts, idf))
 

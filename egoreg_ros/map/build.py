@@ -39,6 +39,10 @@ class MapBuildOptions:
     num_threads: int = -1
     seed: int = 0
     min_registered_fraction: float = 0.8  # below this the relaxed initialisation is tried too
+    xfeat_max_keypoints: int = 4096
+    xfeat_max_size: int = 1024        # offline: the finer resolution matches better at night
+    xfeat_matcher: str = "xfeat_lg"   # pairwise matching of map images for triangulation
+    xfeat_min_shared_points: int = 15  # match map image pairs sharing this many SIFT points
 
 
 def _intrinsics_key(c: CameraPose):
@@ -192,11 +196,22 @@ def build_map(images_dir, out, names_file=None, cameras_csv=None, align_csv=None
         xyz = np.array([rec.points3D[int(i)].xyz for i in ids], np.float64).reshape(-1, 3)
         track = np.array([rec.points3D[int(i)].track.length() for i in ids], np.int64)
 
+        kinds = {"sift": ([feats[n] for n in reg_names], [point_ids[n] for n in reg_names])}
+        xfeat_stats = None
+        if "xfeat" in opts.features:
+            t0 = time.perf_counter()
+            xf, xpid, xxyz, xtrack, xfeat_stats = _xfeat_points(rec, reg_names, grays, opts,
+                                                                first_id=int(ids.max(initial=0)) + 1)
+            kinds["xfeat"] = ([xf[n] for n in reg_names], [xpid[n] for n in reg_names])
+            ids = np.concatenate([ids, np.arange(len(xxyz), dtype=np.int64) + int(ids.max(initial=0)) + 1])
+            xyz = np.concatenate([xyz, xxyz])
+            track = np.concatenate([track, xtrack])
+            timings["xfeat_s"] = time.perf_counter() - t0
+
         t0 = time.perf_counter()
         writer.write_reconstruction(rec)
         writer.write_cameras(db_cams)
         writer.save_npz("points3D.npz", {"ids": ids, "xyz": xyz, "track_length": track})
-        kinds = {"sift": ([feats[n] for n in reg_names], [point_ids[n] for n in reg_names])}
         for kind, (fl, pl) in kinds.items():
             writer.write_features(kind, reg_names, fl, pl)
         retrieval_info = {}
@@ -211,6 +226,8 @@ def build_map(images_dir, out, names_file=None, cameras_csv=None, align_csv=None
             "mean_reprojection_error_px": float(rec.compute_mean_reprojection_error()),
             "initialisation": attempt, "matching": method, "timings": timings,
         }
+        if xfeat_stats is not None:
+            stats["xfeat"] = xfeat_stats
         params = {**asdict(opts), "images": str(images_dir), "cameras": str(cameras_csv) if cameras_csv else None,
                   "intrinsics": "fixed from cameras file" if known_cams is not None else "estimated (SfM)",
                   "align": str(align_csv) if align_csv else None}
@@ -267,6 +284,39 @@ def _incremental_mapping(db_path, images_dir, work: Path, n_images: int, fixed: 
         raise MapError("structure from motion failed: no initial image pair found, even with a relaxed "
                        "initialisation; the photos may not overlap enough")
     return best, best_attempt
+
+
+def _xfeat_points(rec, names: list, grays: dict, opts: MapBuildOptions, first_id: int):
+    """XFeat keypoints of the map images and their 3D points, triangulated with the SfM poses
+    held fixed from XFeat matches between covisible map images. Point ids start at first_id
+    (after the SIFT points')."""
+    from ..features import get_extractor
+    from ..matchers import DbImage, QueryFrame, get_matcher
+    from .triangulation import covisible_pairs, triangulate_features
+    ext = get_extractor("xfeat", max_keypoints=opts.xfeat_max_keypoints, max_image_size=opts.xfeat_max_size)
+    feats = {}
+    for i, n in enumerate(names):
+        feats[n] = ext.extract(grays[n])
+        if (i + 1) % 10 == 0 or i + 1 == len(names):
+            log.info("  XFeat: %d/%d images", i + 1, len(names))
+    pairs = [(a, b) for a, b, _ in covisible_pairs(rec, min_shared=opts.xfeat_min_shared_points)]
+    matcher = get_matcher(opts.xfeat_matcher)
+    matches = {}
+    for k, (a, b) in enumerate(pairs):
+        matches[(a, b)] = matcher.match(QueryFrame(image=grays[a], features=feats[a], name=a),
+                                        DbImage(name=b, features=feats[b], image=grays[b],
+                                                point3D_ids=np.full(len(feats[b]), -1, np.int64)))
+        if (k + 1) % 20 == 0 or k + 1 == len(pairs):
+            log.info("  XFeat matching (%s): %d/%d covisible pairs", opts.xfeat_matcher, k + 1, len(pairs))
+    tri = triangulate_features(rec, feats, matches)
+    pids = {n: np.where(tri.point3D_ids[n] >= 0, tri.point3D_ids[n] + first_id, -1).astype(np.int64)
+            for n in names}
+    total = sum(len(f) for f in feats.values())
+    stats = {"keypoints": int(total), "with_3D_point": tri.num_observations, "points3D": int(len(tri.xyz)),
+             "pairs_matched": len(pairs), "verified_matches": int(tri.verified_matches),
+             "matcher": opts.xfeat_matcher, "max_image_size": opts.xfeat_max_size}
+    log.info("  XFeat: %d of %d keypoints got a 3D point (%d points)", tri.num_observations, total, len(tri.xyz))
+    return feats, pids, tri.xyz, tri.track_lengths, stats
 
 
 def _align(rec, gt_cams: dict) -> dict:
