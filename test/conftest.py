@@ -20,3 +20,12 @@ def shared_data() -> Path:
     if not d.is_dir():
         pytest.skip(f"real data not found at {d} (set EGOREG_DATA); skipping data-dependent test")
     return d
+
+
+@pytest.fixture(scope="session")
+def synthetic_scene(tmp_path_factory) -> Path:
+    """The synthetic landmark data set (``egoreg synth --small --seed 0``), generated once per
+    test session: photos in images/ and images_night/ with cameras.csv, and two sequences
+    walk_a, walk_b (45 frames at 320x240, one fast head turn each) under sequences/."""
+    from egoreg_ros.synth import generate
+    return generate(tmp_path_factory.mktemp("synth") / "scene", seed=0, preset="small")

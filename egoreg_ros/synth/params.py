@@ -46,7 +46,7 @@ DAY = DayLook(exposure=1.0, exposure_jitter=0.12, optics_blur_sigma=0.45, full_w
               read_noise=2.0, gamma=2.2, sky_zenith_bgr=(0.80, 0.55, 0.38),
               sky_horizon_bgr=(0.92, 0.86, 0.80), far_ground_bgr=(0.28, 0.30, 0.31))
 # Night: a small sensor at high gain, a dark scene lit by floodlights fixed in 3D.
-NIGHT = NightLook(exposure=1.2, exposure_jitter=0.10, optics_blur_sigma=1.1, full_well=400.0,
+NIGHT = NightLook(exposure=1.35, exposure_jitter=0.10, optics_blur_sigma=1.1, full_well=400.0,
                   read_noise=1.6, gamma=2.2, sky_zenith_bgr=(0.0025, 0.0012, 0.0008),
                   sky_horizon_bgr=(0.006, 0.0055, 0.0055), far_ground_bgr=(0.0015, 0.0015, 0.0015))
 
@@ -85,6 +85,7 @@ class PhotoParams:
     azimuth_range_deg: tuple = (-95.0, 95.0)  # 0 = in front of the main facade
     pitch_range_deg: tuple = (-4.0, 22.0)
     roll_sigma_deg: float = 1.5
+    min_clearance_m: float = 5.0          # photographers stand back from the walls
     min_building_fraction: float = 0.45   # of the image covered by the landmark
     jpeg_quality: int = 92
 
@@ -125,6 +126,7 @@ PRESETS = {
     # For tests: a few seconds. Two short sequences, each with one fast head turn.
     "small": dict(photos=14, frames=45, sequences=2, width=320, height=240,
                   photo_sizes=((512, 384), (640, 480)), texture_scale=0.5,
+                  photo=replace(PhotoParams(), azimuth_range_deg=(-70.0, 70.0)),
                   motion=replace(MotionParams(), turns_per_sequence=(1, 1), turn_min_gap_s=0.3,
                                  turn_duration_s=(0.25, 0.3), turn_hold_s=(0.0, 0.1))),
 }

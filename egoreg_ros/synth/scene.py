@@ -125,15 +125,15 @@ def night_lights(gain: float = 1.0) -> list[Light]:
     """Floodlights on the facades, tower and monument, and street lamps over the square."""
     warm, white, cool = (0.62, 0.85, 1.0), (0.95, 0.97, 1.0), (1.0, 0.95, 0.85)
     lamps = [
-        _spot("flood_front_l", (-4.5, 2.5, 0.3), (-4.0, 10.0, 3.5), 10, 44, 50 * gain, warm),
-        _spot("flood_front_r", (4.5, 2.5, 0.3), (4.0, 10.0, 3.5), 10, 44, 50 * gain, warm),
-        _spot("flood_tower", (0.0, -3.0, 0.4), (0.0, 12.0, 20.0), 7, 13, 400 * gain, white),
-        _spot("flood_wing_l", (-7.4, 1.8, 0.3), (-11.5, 7.5, 3.5), 10, 42, 45 * gain, white),
-        _spot("flood_wing_r", (7.4, 1.8, 0.3), (11.5, 7.5, 3.5), 10, 42, 45 * gain, warm),
-        _spot("flood_pillar", (1.5, -4.0, 0.2), (0.0, 0.0, 3.5), 8, 24, 4 * gain, cool),
+        _spot("flood_front_l", (-4.5, 2.5, 0.3), (-4.0, 10.0, 3.5), 6, 34, 26 * gain, warm),
+        _spot("flood_front_r", (4.5, 2.5, 0.3), (4.0, 10.0, 3.5), 6, 34, 26 * gain, warm),
+        _spot("flood_tower", (3.5, -3.0, 0.4), (0.0, 12.0, 20.0), 5, 12, 260 * gain, white),
+        _spot("flood_wing_l", (-7.4, 1.8, 0.3), (-11.5, 7.5, 3.5), 6, 34, 24 * gain, white),
+        _spot("flood_wing_r", (7.4, 1.8, 0.3), (11.5, 7.5, 3.5), 6, 34, 24 * gain, warm),
+        _spot("flood_pillar", (1.5, -4.0, 0.2), (0.0, 0.0, 3.5), 6, 24, 3 * gain, cool),
     ]
     for i, (x, y) in enumerate([(-12.0, -7.0), (11.0, -11.0), (-2.0, -18.0), (24.0, 2.0), (-25.0, 3.0)]):
-        lamps.append(_spot(f"street_lamp_{i}", (x, y, 4.5), (x, y, 0.0), 35, 72, 8 * gain, warm))
+        lamps.append(_spot(f"street_lamp_{i}", (x, y, 4.5), (x, y, 0.0), 30, 70, 6 * gain, warm))
     return lamps
 
 

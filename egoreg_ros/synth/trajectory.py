@@ -62,7 +62,7 @@ def photo_cameras(rng: np.random.Generator, scene, n: int, sizes, params: PhotoP
             xy = scene_mod.BUILDING_CENTER + r * np.array([math.sin(az), -math.cos(az)])
             if not (x0 + 4 < xy[0] < x1 - 4 and y0 + 4 < xy[1] < y1 - 4):
                 continue
-            if scene_mod.free_space_clearance(scene, xy)[0] < 2.5:
+            if scene_mod.free_space_clearance(scene, xy)[0] < params.min_clearance_m:
                 continue
             C = np.array([xy[0], xy[1], rng.uniform(*params.height_range_m)])
             target = np.array([rng.uniform(-9, 9), scene_mod.BUILDING_CENTER[1] + rng.uniform(-4, 3),
