@@ -16,7 +16,8 @@ from egoreg_ros.cameras import CameraPose, read_cameras_csv, rotation_angle_deg,
 from egoreg_ros.cli import main as cli_main
 from egoreg_ros.synth import generate, params as P
 from egoreg_ros.synth.render import Renderer, develop
-from egoreg_ros.synth.scene import Plane, Scene, bake_lightmap, mip_pyramid
+from egoreg_ros.synth.scene import (Light, Plane, Scene, bake_daylight, bake_lightmap, lightmap_points,
+                                   mip_pyramid)
 from egoreg_ros.synth.textures import Texture
 from egoreg_ros.synth.trajectory import look_rotation, yaw_pitch_towards
 
@@ -38,8 +39,8 @@ def one_plane_scene(bgra, origin, u, v, width_m, height_m):
     pl = Plane("test", "facade", np.asarray(origin, float), np.asarray(u, float), np.asarray(v, float),
                float(width_m), float(height_m), Texture(bgra, w / width_m, h / height_m, []))
     pl.mips = mip_pyramid(bgra)
-    pl.day_irradiance = np.ones(3, np.float32)
     pl.lightmap, pl.lightmap_ppm = bake_lightmap(pl, [], np.zeros(3))
+    pl.day_lightmap = np.ones_like(pl.lightmap)
     return Renderer(Scene([pl], [], []), P.DAY, P.NIGHT), pl
 
 
@@ -218,6 +219,44 @@ def test_two_views_agree_through_the_plane_homography():
     assert err_bad > 3 * err
 
 
+def test_cast_shadows_in_the_day_and_night_light_maps():
+    """A 2 x 2 x 6 m box on the ground: the ground light map is ambient only where the
+    sun ray meets the box (worked out here from the sun direction), sun + ambient elsewhere;
+    a spot light behind the box leaves its shadow on the ground, not light through it."""
+    tex = Texture(np.zeros((16, 16, 4), np.uint8), 1.0, 1.0, [])
+    box = [Plane(f"box{i}", "facade", np.array([*a, 0.0]), np.array([*(np.subtract(b, a) / 2.0), 0.0]),
+                 np.array([0, 0, 1.0]), 2.0, 6.0, tex)
+           for i, (a, b) in enumerate([((-1, -1), (1, -1)), ((1, -1), (1, 1)), ((1, 1), (-1, 1)), ((-1, 1), (-1, -1))])]
+    ground = Plane("ground", "ground", np.array([-20.0, -20.0, 0]), np.array([1.0, 0, 0]),
+                   np.array([0, 1.0, 0]), 40.0, 40.0, tex)
+    day = P.DAY
+    sun = np.asarray(day.sun_towards) / np.linalg.norm(day.sun_towards)
+    E = bake_daylight(ground, day, box)
+    pts, shape, (pu, pv) = lightmap_points(ground)
+    ambient = np.asarray(day.sky_ambient_bgr) * day.ground_ambient_factor
+    lit = ambient + np.asarray(day.sun_bgr) * sun[2]
+
+    def at(xy):        # light-map value at the texel whose centre is nearest to a ground point
+        col = int((xy[0] + 20.0) * pu)
+        row = int((40.0 - (xy[1] + 20.0)) * pv)
+        return E[row, col]
+
+    away = -sun[:2] / sun[2]          # ground offset per metre of height, away from the sun
+    assert np.allclose(at(away * 3.0), ambient, atol=1e-4)           # shadow of the box's middle
+    assert np.allclose(at(away * 9.0), lit, atol=1e-4)               # beyond the tip of the shadow
+    assert np.allclose(at(-away * 3.0), lit, atol=1e-4)              # on the sunny side
+    assert np.allclose(at(away * 3.0 + np.array([away[1], -away[0]]) * 2.0), lit, atol=1e-4)
+    # a floodlight 4 m from the box, 3 m up: its light does not pass through the box
+    axis = np.array([8.0, 0.0, -3.0]) / np.linalg.norm([8.0, 0.0, -3.0])
+    lamp = Light("lamp", np.array([-5.0, 0.0, 3.0]), axis, 50.0, 80.0, np.full(3, 10.0))
+    night, _ = bake_lightmap(ground, [lamp], np.zeros(3), box)
+    free, _ = bake_lightmap(ground, [lamp], np.zeros(3), [])
+    behind, front = np.array([3.0, 0.0]), np.array([-3.0, 0.0])     # the box shades x in ~(1, 4.6)
+    col = lambda xy: (int((40.0 - (xy[1] + 20.0)) * pv), int((xy[0] + 20.0) * pu))
+    assert free[col(behind)].max() > 0.01 and night[col(behind)].max() == 0.0
+    assert np.allclose(night[col(front)], free[col(front)]) and night[col(front)].max() > 0.01
+
+
 def test_night_sensor_is_darker_and_noisier_than_day():
     """develop() on the same radiance twice: the frame-to-frame noise relative to the signal
     is far larger at night (fewer electrons, read noise) than by day."""
@@ -295,7 +334,7 @@ def test_photo_cameras_see_the_rendered_scene_consistently(synthetic_scene):
 
 
 def test_labels_follow_the_ground_truth_motion(synthetic_scene):
-    """Angular speed agrees with finite differences of the GT rotations; unstable frames are
+    """Angular speed agrees with central differences of the GT rotations; unstable frames are
     the fast head turns (scene.json) and never the steady walk; blur_px is at least the
     rotational image motion fx * omega * exposure; blurred frames are measurably blurred."""
     root = synthetic_scene
@@ -310,10 +349,13 @@ def test_labels_follow_the_ground_truth_motion(synthetic_scene):
         speed = np.array([float(r["angular_speed_deg_s"]) for r in labels])
         blur = np.array([float(r["blur_px"]) for r in labels])
         unstable = np.array([int(r["unstable"]) for r in labels])
-        fd = np.array([rotation_angle_deg(gt[a].R, gt[b].R) * 30.0 for a, b in zip(names[:-1], names[1:])])
-        mid = 0.5 * (speed[:-1] + speed[1:])
-        smooth = np.abs(np.diff(speed)) < 60          # away from the sharp speed changes
-        assert np.all(np.abs(fd - mid)[smooth] < 0.15 * mid[smooth] + 3.0)
+        # central differences of the GT rotations (1/15 s apart) where the speed varies slowly
+        cd = np.array([rotation_angle_deg(gt[names[i - 1]].R, gt[names[i + 1]].R) * 15.0
+                       for i in range(1, len(names) - 1)])
+        c = speed[1:-1]
+        slow = np.abs(speed[2:] - speed[:-2]) < 0.3 * c + 5
+        assert slow.sum() > len(c) / 2 and c[slow].max() > 150     # the check covers fast turns too
+        assert np.all(np.abs(cd - c)[slow] < 0.1 * c[slow] + 4.0)
         assert np.array_equal(unstable, (blur > threshold).astype(int))
         fx = gt[names[0]].fx
         assert np.all(blur >= 0.95 * fx * np.radians(speed) * exposure)
@@ -369,7 +411,7 @@ def test_deterministic_for_a_seed_and_different_for_another(tmp_path):
 def test_failed_generation_leaves_nothing(tmp_path, monkeypatch):
     import egoreg_ros.synth.dataset as ds
 
-    def boom(root, opts):
+    def boom(root, opts, workers):
         (root / "partial.txt").write_text("half-written")
         raise RuntimeError("disk full")
 

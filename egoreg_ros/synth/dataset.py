@@ -28,17 +28,18 @@ from __future__ import annotations
 import json
 import logging
 import math
+import multiprocessing as mp
 import os
 import shutil
 import tempfile
 import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from ..cameras import write_cameras_csv
+from ..cameras import CameraPose, write_cameras_csv
 from ..io_utils import InputError, atomic_write_text
 from . import params as P
 from .render import Renderer, develop
@@ -69,13 +70,12 @@ def unstable_rule(motion: P.MotionParams) -> str:
 
 
 # ---------------------------------------------------------------- labels from GT motion
-def image_motion(renderer: Renderer, cam_at, t_mid: float, exposure_s: float) -> tuple[float, float]:
-    """(blur_px, max displacement from the mid-exposure position) for the frame at ``t_mid``.
+def image_motion(renderer: Renderer, cam: CameraPose, exposure_cams: list) -> tuple[float, float]:
+    """(blur_px, max displacement from the mid-exposure position) of the frame ``cam``.
 
-    ``cam_at(t)`` gives the CameraPose at time t. The scene point of every grid pixel at
-    mid-exposure (depth from a ray cast; sky points at infinity) is projected at
-    ``BLUR_TIME_STEPS + 1`` instants of the exposure; its path length is summed."""
-    cam = cam_at(t_mid)
+    The scene point of every grid pixel at mid-exposure (depth from a ray cast; sky points
+    at infinity) is projected with each of ``exposure_cams`` (the poses at successive
+    instants of the exposure); its path length is summed."""
     s = 1.0 / BLUR_GRID_STEP
     coarse = cam.scaled(s)
     depth = renderer.depth(coarse).ravel().astype(np.float64)
@@ -90,8 +90,7 @@ def image_motion(renderer: Renderer, cam_at, t_mid: float, exposure_s: float) ->
     disp = np.zeros(len(x))
     ok = np.ones(len(x), bool)
     ref = np.stack([x, y], 1)
-    for j in range(BLUR_TIME_STEPS + 1):
-        cj = cam_at(t_mid + (j / BLUR_TIME_STEPS - 0.5) * exposure_s)
+    for cj in exposure_cams:
         Xc = np.where(finite[:, None], (X @ cj.R.T) + cj.tvec, rays @ cj.R.T)
         ok &= Xc[:, 2] > 1e-3
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -105,7 +104,30 @@ def image_motion(renderer: Renderer, cam_at, t_mid: float, exposure_s: float) ->
     return float(path[ok].max()), float(disp[ok].max())
 
 
-# ---------------------------------------------------------------- writing
+# ---------------------------------------------------------------- jobs (run in worker processes)
+@dataclass
+class _Sequence:
+    name: str
+    folder: Path
+    traj: object
+    exposure_day: float
+    exposure_night: float
+    intrinsics: tuple       # width, height, fx, fy, cx, cy
+
+
+@dataclass
+class _Jobs:
+    """Everything a job needs; workers inherit it by fork (the textures are not copied)."""
+    root: Path
+    opts: P.SynthOptions
+    renderer: Renderer
+    photos: list
+    sequences: list
+
+
+_JOBS: _Jobs | None = None
+
+
 def _write_image(path: Path, img: np.ndarray, jpeg_quality: int | None = None) -> None:
     params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)] if jpeg_quality else []
     ok, buf = cv2.imencode(path.suffix, img, params)
@@ -118,106 +140,146 @@ def _exposure(rng, look: P.SensorLook) -> float:
     return float(look.exposure * math.exp(rng.normal(0.0, look.exposure_jitter)))
 
 
-def _write_photos(root: Path, renderer: Renderer, opts: P.SynthOptions, scene) -> list:
-    def building_fraction(cam):
-        idx = renderer.geometry(cam.scaled(1 / 16))[1]
-        ground = len(scene.planes) - 1
-        return float(((idx >= 0) & (idx != ground)).mean())
-
-    cams = photo_cameras(_rng(opts.seed, _PHOTOS), scene, opts.photos, opts.photo_sizes, opts.photo,
-                         building_fraction)
-    (root / "images").mkdir()
-    (root / "images_night").mkdir()
-    t0 = time.perf_counter()
-    for i, cam in enumerate(cams):
-        r = renderer.render(cam)
-        rng = _rng(opts.seed, _PHOTO_NOISE, i)
-        _write_image(root / "images" / cam.name, develop(r.day, P.DAY, _exposure(rng, P.DAY), rng),
-                     opts.photo.jpeg_quality)
-        _write_image(root / "images_night" / cam.name, develop(r.night, P.NIGHT, _exposure(rng, P.NIGHT), rng),
-                     opts.photo.jpeg_quality)
-        if (i + 1) % 10 == 0 or i + 1 == len(cams):
-            log.info("photos: %d/%d rendered (%.1f s)", i + 1, len(cams), time.perf_counter() - t0)
-    write_cameras_csv(root / "cameras.csv", cams)
-    return cams
+def _photo_job(i: int) -> None:
+    J = _JOBS
+    cam = J.photos[i]
+    r = J.renderer.render(cam)
+    rng = _rng(J.opts.seed, _PHOTO_NOISE, i)
+    q = J.opts.photo.jpeg_quality
+    _write_image(J.root / "images" / cam.name, develop(r.day, P.DAY, _exposure(rng, P.DAY), rng), q)
+    _write_image(J.root / "images_night" / cam.name, develop(r.night, P.NIGHT, _exposure(rng, P.NIGHT), rng), q)
 
 
-def _write_sequence(root: Path, renderer: Renderer, opts: P.SynthOptions, scene, index: int) -> dict:
+def _frame_job(j: int, i: int) -> tuple[CameraPose, str]:
+    """Render frame i of sequence j by day and night; return its GT camera and label row."""
+    J = _JOBS
+    seq = J.sequences[j]
+    m = J.opts.motion
+    fname = f"{i:06d}.png"
+    t = (i + 0.5) / m.fps                      # mid-exposure time of frame i
+    instants = t + (np.arange(BLUR_TIME_STEPS + 1) / BLUR_TIME_STEPS - 0.5) * m.exposure_time_s
+    cam = seq.traj.cameras([t], *seq.intrinsics)[0]
+    cam.name = fname
+    blur, disp = image_motion(J.renderer, cam, seq.traj.cameras(instants, *seq.intrinsics))
+    n_sub = int(min(m.max_subframes, max(1, math.ceil(blur / m.subframe_step_px))))
+    if n_sub == 1:
+        r = J.renderer.render(cam)
+    else:
+        subs = seq.traj.cameras(t + ((np.arange(n_sub) + 0.5) / n_sub - 0.5) * m.exposure_time_s, *seq.intrinsics)
+        r = J.renderer.render_blurred(cam, subs, pad_px=int(math.ceil(disp)) + 3)
+    rng = _rng(J.opts.seed, _SEQ_NOISE, j, i)
+    _write_image(seq.folder / "images" / fname, develop(r.day, P.DAY, seq.exposure_day, rng))
+    _write_image(seq.folder / "images_night" / fname, develop(r.night, P.NIGHT, seq.exposure_night, rng))
+    speed = seq.traj.angular_speed_deg_s(t)
+    return cam, f"{fname},{int(blur > m.unstable_blur_px)},{speed:.3f},{blur:.3f}"
+
+
+def _run_job(job: tuple):
+    return _photo_job(job[1]) if job[0] == "photo" else _frame_job(job[1], job[2])
+
+
+def _run_all(jobs: list, workers: int):
+    """Results of every job, in order (a fork pool of ``workers`` processes, or in-process).
+
+    OpenCV's thread pool does not survive fork (a child touching it can hang), so it is
+    stopped before forking (one thread per process, one process per core) and restored."""
+    if workers > 1 and "fork" in mp.get_all_start_methods():
+        threads = cv2.getNumThreads()
+        cv2.setNumThreads(1)
+        try:
+            with mp.get_context("fork").Pool(workers) as pool:
+                yield from pool.imap(_run_job, jobs, chunksize=1)
+        finally:
+            cv2.setNumThreads(threads)
+    else:
+        yield from map(_run_job, jobs)
+
+
+# ---------------------------------------------------------------- the data set
+def _plan_sequence(root: Path, opts: P.SynthOptions, scene, index: int) -> _Sequence:
     m = opts.motion
-    name = sequence_name(index)
-    seq = root / "sequences" / name
-    (seq / "images").mkdir(parents=True)
-    (seq / "images_night").mkdir()
     rng = _rng(opts.seed, _SEQ, index)
-    duration = opts.frames / m.fps
-    traj = head_trajectory(rng, scene, index, duration, m)
+    traj = head_trajectory(rng, scene, index, opts.frames / m.fps, m)
     exp_day, exp_night = _exposure(rng, P.DAY), _exposure(rng, P.NIGHT)
-    W, H = opts.width, opts.height
-    f = m.focal_factor * W
-    intr = (W, H, f, f, (W - 1) / 2, (H - 1) / 2)
-
-    def cam_at(t, frame_name="x"):
-        return traj.camera(frame_name, t, *intr)
-
-    cams, label_rows, n_blurred = [], ["name,unstable,angular_speed_deg_s,blur_px"], 0
-    t0 = time.perf_counter()
-    for i in range(opts.frames):
-        fname = f"{i:06d}.png"
-        t = (i + 0.5) / m.fps           # mid-exposure time of frame i
-        cam = cam_at(t, fname)
-        blur, disp = image_motion(renderer, cam_at, t, m.exposure_time_s)
-        n_sub = int(min(m.max_subframes, max(1, math.ceil(blur / m.subframe_step_px))))
-        if n_sub == 1:
-            r = renderer.render(cam)
-        else:
-            n_blurred += 1
-            subs = [cam_at(t + ((k + 0.5) / n_sub - 0.5) * m.exposure_time_s) for k in range(n_sub)]
-            r = renderer.render_blurred(cam, subs, pad_px=int(math.ceil(disp)) + 3)
-        nrng = _rng(opts.seed, _SEQ_NOISE, index, i)
-        _write_image(seq / "images" / fname, develop(r.day, P.DAY, exp_day, nrng))
-        _write_image(seq / "images_night" / fname, develop(r.night, P.NIGHT, exp_night, nrng))
-        cams.append(cam)
-        speed = traj.angular_speed_deg_s(t)
-        label_rows.append(f"{fname},{int(blur > m.unstable_blur_px)},{speed:.3f},{blur:.3f}")
-        if (i + 1) % 50 == 0 or i + 1 == opts.frames:
-            log.info("%s: %d/%d frames (%.1f s)", name, i + 1, opts.frames, time.perf_counter() - t0)
-    write_cameras_csv(seq / "cameras.csv", cams)
-    atomic_write_text(seq / "labels.csv", "\n".join(label_rows) + "\n")
-    n_unstable = sum(int(r.split(",")[1]) for r in label_rows[1:])
-    log.info("%s: %d unstable frames, %d with motion blur, %d head turns", name, n_unstable, n_blurred,
-             len(traj.turns))
-    return {"name": name, "frames": opts.frames, "fps": m.fps, "unstable_frames": n_unstable,
-            "exposure_day": exp_day, "exposure_night": exp_night,
-            "intrinsics": dict(zip(("width", "height", "fx", "fy", "cx", "cy"), intr)),
-            "trajectory": traj.describe()}
+    f = m.focal_factor * opts.width
+    intr = (opts.width, opts.height, f, f, (opts.width - 1) / 2, (opts.height - 1) / 2)
+    name = sequence_name(index)
+    return _Sequence(name, root / "sequences" / name, traj, exp_day, exp_night, intr)
 
 
-def _build(root: Path, opts: P.SynthOptions) -> None:
+def _build(root: Path, opts: P.SynthOptions, workers: int) -> None:
+    global _JOBS
     t0 = time.perf_counter()
     scene = build_scene(_rng(opts.seed, _SCENE), opts.texture_scale, P.DAY, P.NIGHT)
     log.info("scene built (%.1f s)", time.perf_counter() - t0)
     renderer = Renderer(scene, P.DAY, P.NIGHT)
-    cams = _write_photos(root, renderer, opts, scene)
-    sequences = [_write_sequence(root, renderer, opts, scene, j) for j in range(opts.sequences)]
+    ground = len(scene.planes) - 1
+
+    def building_fraction(cam):
+        idx = renderer.geometry(cam.scaled(1 / 16))[1]
+        return float(((idx >= 0) & (idx != ground)).mean())
+
+    photos = photo_cameras(_rng(opts.seed, _PHOTOS), scene, opts.photos, opts.photo_sizes, opts.photo,
+                           building_fraction)
+    sequences = [_plan_sequence(root, opts, scene, j) for j in range(opts.sequences)]
+    for d in ["images", "images_night"] + [f"sequences/{s.name}/{k}" for s in sequences
+                                           for k in ("images", "images_night")]:
+        (root / d).mkdir(parents=True)
+    jobs = [("photo", i) for i in range(len(photos))]
+    jobs += [("frame", j, i) for j in range(len(sequences)) for i in range(opts.frames)]
+    _JOBS = _Jobs(root, opts, renderer, photos, sequences)
+    rows = {j: [] for j in range(len(sequences))}
+    cams = {j: [] for j in range(len(sequences))}
+    t1 = time.perf_counter()
+    try:
+        for k, (job, result) in enumerate(zip(jobs, _run_all(jobs, workers)), start=1):
+            if job[0] == "frame":
+                cams[job[1]].append(result[0])
+                rows[job[1]].append(result[1])
+            if k == len(photos) or k % 50 == 0 or k == len(jobs):
+                log.info("rendered %d/%d images (%d photos, then %d sequence frames) (%.1f s)",
+                         k, len(jobs), len(photos), len(jobs) - len(photos), time.perf_counter() - t1)
+    finally:
+        _JOBS = None
+    write_cameras_csv(root / "cameras.csv", photos)
+    seq_info = []
+    for j, seq in enumerate(sequences):
+        write_cameras_csv(seq.folder / "cameras.csv", cams[j])
+        atomic_write_text(seq.folder / "labels.csv",
+                          "name,unstable,angular_speed_deg_s,blur_px\n" + "\n".join(rows[j]) + "\n")
+        n_unstable = sum(int(r.split(",")[1]) for r in rows[j])
+        log.info("%s: %d frames, %d unstable, %d fast head turns", seq.name, len(rows[j]), n_unstable,
+                 len(seq.traj.turns))
+        seq_info.append({"name": seq.name, "frames": opts.frames, "fps": opts.motion.fps,
+                         "unstable_frames": n_unstable, "exposure_day": seq.exposure_day,
+                         "exposure_night": seq.exposure_night,
+                         "intrinsics": dict(zip(("width", "height", "fx", "fy", "cx", "cy"), seq.intrinsics)),
+                         "trajectory": seq.traj.describe()})
     info = {
         "generator": "egoreg_ros.synth", "version": P.GENERATOR_VERSION, "seed": opts.seed,
         "options": opts.to_dict(), "day": asdict(P.DAY), "night": asdict(P.NIGHT),
         "unstable_rule": unstable_rule(opts.motion),
-        "photos": {"count": len(cams), "names": [c.name for c in cams]},
-        "sequences": sequences, **scene.describe(),
+        "photos": {"count": len(photos), "names": [c.name for c in photos]},
+        "sequences": seq_info, **scene.describe(),
     }
     atomic_write_text(root / "scene.json", json.dumps(info, indent=1) + "\n")
     log.info("data set written (%.1f s)", time.perf_counter() - t0)
 
 
-def generate(out_dir, seed: int = 0, preset: str = "default", overwrite: bool = False, **options) -> Path:
+def default_workers() -> int:
+    return max(1, min(2, os.cpu_count() or 1))
+
+
+def generate(out_dir, seed: int = 0, preset: str = "default", overwrite: bool = False,
+             workers: int | None = None, **options) -> Path:
     """Write the synthetic data set to ``out_dir`` and return its path.
 
     ``preset``: "default" (36 photos, 2 sequences of 150 frames at 640x480) or "small"
     (tests: a few seconds). ``options`` override fields of :class:`SynthOptions`
     (photos, frames, sequences, width, height, texture_scale...). The data set is built in
     a temporary folder beside ``out_dir`` and renamed into place; an existing non-empty
-    ``out_dir`` is an error unless ``overwrite``.
+    ``out_dir`` is an error unless ``overwrite``. ``workers``: rendering processes (default:
+    up to 2); the output does not depend on it.
     """
     try:
         opts = P.make_options(preset, seed=seed, **options)
@@ -234,7 +296,7 @@ def generate(out_dir, seed: int = 0, preset: str = "default", overwrite: bool = 
     except OSError as exc:
         raise InputError(f"cannot create the output folder beside {out}: {exc.strerror or exc}") from None
     try:
-        _build(tmp, opts)
+        _build(tmp, opts, default_workers() if workers is None else max(1, int(workers)))
         if out.exists():
             old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
             os.replace(out, old)

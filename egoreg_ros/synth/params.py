@@ -28,9 +28,9 @@ class SensorLook:
 
 @dataclass(frozen=True)
 class DayLook(SensorLook):
-    sun_towards: tuple = (-0.40, -0.62, 0.68)     # unit vector towards the sun (world, z up)
-    sun_bgr: tuple = (0.78, 0.86, 0.92)           # sun irradiance on a surface facing it
-    sky_ambient_bgr: tuple = (0.50, 0.46, 0.43)   # sky irradiance on a vertical wall
+    sun_towards: tuple = (-0.80, -0.35, 0.48)     # towards the sun (world, z up): low, front left
+    sun_bgr: tuple = (1.00, 1.12, 1.22)           # sun irradiance on a surface facing it (warm)
+    sky_ambient_bgr: tuple = (0.36, 0.31, 0.27)   # sky irradiance on a vertical wall (bluish)
     ground_ambient_factor: float = 1.35           # an up-facing plane sees the whole sky
 
 
@@ -42,7 +42,7 @@ class NightLook(SensorLook):
     window_radiance_bgr: tuple = (0.22, 0.42, 0.62)  # warm interior light (BGR)
 
 
-DAY = DayLook(exposure=1.0, exposure_jitter=0.12, optics_blur_sigma=0.45, full_well=8000.0,
+DAY = DayLook(exposure=1.15, exposure_jitter=0.12, optics_blur_sigma=0.45, full_well=8000.0,
               read_noise=2.0, gamma=2.2, sky_zenith_bgr=(0.80, 0.55, 0.38),
               sky_horizon_bgr=(0.92, 0.86, 0.80), far_ground_bgr=(0.28, 0.30, 0.31))
 # Night: a small sensor at high gain, a dark scene lit by floodlights fixed in 3D.
@@ -64,15 +64,15 @@ class MotionParams:
     jitter_deg: tuple = (2.0, 1.5, 1.0)   # yaw, pitch, roll rotation jitter (amplitude, degrees)
     jitter_hz: tuple = (0.4, 2.2)         # frequency band of the jitter
     turns_per_sequence: tuple = (1, 3)    # fast head turns, inclusive range
-    turn_amplitude_deg: tuple = (50.0, 85.0)
-    turn_duration_s: tuple = (0.30, 0.45)  # each way (out and back), minimum-jerk profile
+    turn_amplitude_deg: tuple = (45.0, 80.0)
+    turn_duration_s: tuple = (0.30, 0.50)  # each way (out and back), minimum-jerk profile
     turn_hold_s: tuple = (0.0, 0.35)
     turn_min_gap_s: float = 0.6           # steady walking between turns and at the ends
     # A frame is unstable (unusable for local features) when the image-space motion of the
     # scene during the exposure exceeds this many pixels (max over the image, from GT).
     unstable_blur_px: float = 8.0
     subframe_step_px: float = 1.5         # motion blur: one sub-frame render per this much motion
-    max_subframes: int = 24
+    max_subframes: int = 32
     focal_factor: float = 0.78            # sequence fx = fy = factor * width (about 65 deg HFOV)
 
 

@@ -10,7 +10,8 @@ Texture filtering is trilinear mip-mapping: the footprint of a pixel in texels c
 the analytic Jacobian of the pixel -> texture map (a homography per plane), the mip level
 is log2 of its larger axis, and the two nearest levels are sampled bilinearly with
 cv2.remap and blended. Lighting is done in linear radiance (textures are sRGB): by day a
-per-plane sun + sky irradiance, by night the plane's baked light map plus glowing windows.
+the plane's baked sun + sky light map, by night its baked floodlight map plus glowing windows
+(both with cast shadows, see scene.py).
 
 The sensor model (:func:`develop`) scales radiance by the exposure, blurs with the optics'
 PSF, adds heteroscedastic (Poisson-Gaussian, Gaussian-approximated) noise in electrons,
@@ -150,7 +151,7 @@ class Renderer:
         bounds = np.searchsorted(flat[order], np.arange(-1, len(self.scene.planes) + 1))
         n_hit = order.size - bounds[1]
         hit = order[bounds[1]:]
-        a_all, b_all = A.ravel()[hit], B.ravel()[hit]
+        a_all, b_all, t_all = A.ravel()[hit], B.ravel()[hit], depth.ravel()[hit]
         albedo = np.empty((n_hit, 3), np.float32)
         glow = np.empty(n_hit, np.float32)
         light = np.empty((n_hit, 3), np.float32)      # night irradiance
@@ -160,10 +161,11 @@ class Renderer:
             if i0 == i1:
                 continue
             a, b = a_all[i0:i1], b_all[i0:i1]
-            albedo[i0:i1], glow[i0:i1] = self._albedo(pl, C, M, hit[i0:i1], W, a, b)
+            albedo[i0:i1], glow[i0:i1] = self._albedo(pl, C, M, t_all[i0:i1], a, b)
             lpu, lpv = pl.lightmap_ppm
-            light[i0:i1] = sample(pl.lightmap, a * lpu - 0.5, (pl.height - b) * lpv - 0.5)
-            sun[i0:i1] = pl.day_irradiance
+            lc, lr = a * np.float32(lpu) - np.float32(0.5), (np.float32(pl.height) - b) * np.float32(lpv) - np.float32(0.5)
+            light[i0:i1] = sample(pl.lightmap, lc, lr)
+            sun[i0:i1] = sample(pl.day_lightmap, lc, lr)
         day = np.empty((H * W, 3), np.float32)
         night = np.empty((H * W, 3), np.float32)
         sky = order[:bounds[1]]
@@ -219,31 +221,29 @@ class Renderer:
         acc_night *= n
         return Render(acc_day, acc_night, mid.depth[p:p + H, p:p + W], mid.plane_index[p:p + H, p:p + W])
 
-    def _albedo(self, pl, C, M, sel, W, a, b):
-        """Trilinear mip-mapped linear albedo (N,3) and window glow (N,) at pixels ``sel``."""
-        hgt, _, _, rn, ru, rv = self._plane_rows(pl, C, M)
-        x = (sel % W).astype(np.float32)
-        y = (sel // W).astype(np.float32)
-        dn = rn[0] * x + rn[1] * y + rn[2]
-        du = ru[0] * x + ru[1] * y + ru[2]
-        dv = rv[0] * x + rv[1] * y + rv[2]
-        s = -hgt / (dn * dn)
-        pu, pv = pl.texture.ppm_u, pl.texture.ppm_v
-        # d(a, b)/d(x, y) of a = a0 - hgt du/dn, b = b0 - hgt dv/dn, in texels
-        ax, ay = (pu * s) * (ru[0] * dn - rn[0] * du), (pu * s) * (ru[1] * dn - rn[1] * du)
-        bx, by = (pv * s) * (rv[0] * dn - rn[0] * dv), (pv * s) * (rv[1] * dn - rn[1] * dv)
-        rho2 = np.maximum(ax * ax + bx * bx, ay * ay + by * by)
+    def _albedo(self, pl, C, M, depth, a, b):
+        """Trilinear mip-mapped linear albedo (N,3) and window glow (N,) at the pixels whose
+        plane coordinates are (a, b) and camera depth is ``depth``."""
+        hgt, a0, b0, rn, ru, rv = self._plane_rows(pl, C, M)
+        # Jacobian of (a, b) w.r.t. the pixel (x, y): with a = a0 + t du, t = -hgt / dn,
+        # da/dx = t (ru_x + rn_x (a - a0) / hgt), and likewise for y and for b.
+        al = (a - a0) * (1 / hgt)
+        be = (b - b0) * (1 / hgt)
+        pu, pv = np.float32(pl.texture.ppm_u), np.float32(pl.texture.ppm_v)
+        ax, ay = pu * (ru[0] + rn[0] * al), pu * (ru[1] + rn[1] * al)
+        bx, by = pv * (rv[0] + rn[0] * be), pv * (rv[1] + rn[1] * be)
+        rho2 = np.maximum(ax * ax + bx * bx, ay * ay + by * by) * (depth * depth)
         nlev = len(pl.mips)
         lam = np.clip(np.float32(0.5) * np.log2(np.maximum(rho2, np.float32(1e-12))) + np.float32(self.mip_bias),
                       0.0, nlev - 1.0)
         col, row = pl.texel(a, b)
         lev = lam.astype(np.int32)
         frac = lam - lev
-        albedo = np.empty((sel.size, 3), np.float32)
-        glow = np.empty(sel.size, np.float32)
+        albedo = np.empty((a.size, 3), np.float32)
+        glow = np.empty(a.size, np.float32)
         counts = np.bincount(lev, minlength=nlev)
         for L in np.flatnonzero(counts):
-            m = np.flatnonzero(lev == L) if counts[L] < sel.size else slice(None)
+            m = np.flatnonzero(lev == L) if counts[L] < a.size else slice(None)
             c, r = col[m], row[m]
             acc3, acc1 = self._sample_level(pl, int(L), c, r)
             if L + 1 < nlev:

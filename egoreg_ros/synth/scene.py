@@ -8,10 +8,11 @@ and a kiosk in the square for parallax, on a textured ground plane. Every surfac
 rectangle ``origin + a * u + b * v`` (0 <= a <= width, 0 <= b <= height) whose outward
 normal is ``u x v``; the closed solids make back faces invisible, so the renderer culls them.
 
-Night: floodlights and street lamps at fixed 3D positions (spot cones with a soft edge,
-inverse-square falloff, Lambertian on each plane, no shadows). Their irradiance is baked
-once per plane into a low-resolution light map indexed by the surface point, so the lit
-appearance of a point is the same in every frame. Some windows glow (texture alpha).
+Lighting is baked once per plane into low-resolution light maps indexed by the surface
+point (so the lit appearance of a point is the same in every frame), with cast shadows
+(a segment test against the walls). Day: sky ambient + a sun from the front left. Night:
+floodlights and street lamps at fixed 3D positions (spot cones with a soft edge,
+inverse-square falloff, Lambertian) over a dark ambient; some windows glow (texture alpha).
 """
 from __future__ import annotations
 
@@ -57,8 +58,8 @@ class Plane:
     texture: textures.Texture
     mips: list = field(default_factory=list)     # BGRA uint8 pyramid, level k = pyrDown^k
     lightmap: np.ndarray | None = None          # (hl, wl, 3) float32 night irradiance (BGR)
+    day_lightmap: np.ndarray | None = None      # (hl, wl, 3) float32 day irradiance (sun + sky)
     lightmap_ppm: tuple = (1.0, 1.0)            # light-map texels per metre along u, v
-    day_irradiance: np.ndarray | None = None    # (3,) BGR, constant over the plane
     normal: np.ndarray = field(init=False)      # u x v, outward
     corners: np.ndarray = field(init=False)     # (4, 3) world corners
 
@@ -76,7 +77,8 @@ class Plane:
     def texel(self, a, b) -> tuple[np.ndarray, np.ndarray]:
         """Plane coordinates (m) -> level-0 texture (col, row), OpenCV pixel-centre convention."""
         t = self.texture
-        return np.asarray(a) * t.ppm_u - 0.5, (self.height - np.asarray(b)) * t.ppm_v - 0.5
+        f32 = np.float32
+        return np.asarray(a) * f32(t.ppm_u) - f32(0.5), (f32(self.height) - np.asarray(b)) * f32(t.ppm_v) - f32(0.5)
 
     def describe(self) -> dict:
         return {"name": self.name, "kind": self.kind, "origin": self.origin.tolist(),
@@ -97,8 +99,9 @@ class Light:
     outer_deg: float
     intensity_bgr: np.ndarray      # irradiance at 1 m on the axis, facing the light
 
-    def irradiance(self, points: np.ndarray, normal: np.ndarray) -> np.ndarray:
-        """(N,3) points on a plane with the given normal -> (N,3) BGR irradiance."""
+    def irradiance(self, points: np.ndarray, normal: np.ndarray, occluders=()) -> np.ndarray:
+        """(N,3) points on a plane with the given normal -> (N,3) BGR irradiance, zero where
+        one of ``occluders`` (planes) is between the point and the light."""
         d = self.position - points
         dist2 = np.maximum(np.einsum("ij,ij->i", d, d), 0.25)
         ld = d / np.sqrt(dist2)[:, None]
@@ -107,12 +110,36 @@ class Light:
         x = np.clip((cos_axis - c_out) / (c_in - c_out), 0.0, 1.0)
         cone = x * x * (3 - 2 * x)
         lambert = np.maximum(ld @ normal, 0.0)
-        return (cone * lambert / dist2)[:, None] * self.intensity_bgr[None, :]
+        w = cone * lambert / dist2
+        lit = np.flatnonzero(w > 0)
+        w[lit[shadowed(points[lit], self.position[None, :] - points[lit], 1.0, occluders)]] = 0.0
+        return w[:, None] * self.intensity_bgr[None, :]
 
     def describe(self) -> dict:
         return {"name": self.name, "position": self.position.tolist(), "direction": self.direction.tolist(),
                 "inner_deg": self.inner_deg, "outer_deg": self.outer_deg,
                 "intensity_bgr": self.intensity_bgr.tolist()}
+
+
+def shadowed(points: np.ndarray, rays: np.ndarray, max_s: float, occluders) -> np.ndarray:
+    """Does any occluder plane cross the segment ``points + s * rays``, 0 < s < max_s?
+    (planes block from both sides: the solids are closed). Occluders that do not separate
+    a point from the end of its segment are skipped before the intersection is computed."""
+    hit = np.zeros(len(points), bool)
+    if len(points) == 0:
+        return hit
+    end = points + (rays * max_s if np.isfinite(max_s) else rays * 1e4)
+    for q in occluders:
+        side0 = (points - q.origin) @ q.normal
+        side1 = (end - q.origin) @ q.normal
+        cand = np.flatnonzero((np.sign(side0) != np.sign(side1)) & (np.abs(side0) > 1e-6) & ~hit)
+        if cand.size == 0:
+            continue
+        s = -side0[cand] / (rays[cand] @ q.normal)
+        X = points[cand] + s[:, None] * rays[cand] - q.origin
+        a, b = X @ q.u, X @ q.v
+        hit[cand] |= (a >= 0) & (a <= q.width) & (b >= 0) & (b <= q.height)
+    return hit
 
 
 def _spot(name, pos, target, inner, outer, intensity, bgr=(0.75, 0.9, 1.0)) -> Light:
@@ -197,13 +224,12 @@ def build_scene(rng: np.random.Generator, texture_scale: float, day: DayLook, ni
     planes.append(Plane("ground", "ground", np.array([x0, y0, 0.0]), np.array([1.0, 0, 0]),
                         np.array([0, 1.0, 0]), x1 - x0, y1 - y0, gtex))
     lights = night_lights(night.floodlight_gain)
-    sun = np.asarray(day.sun_towards, np.float64)
-    sun /= np.linalg.norm(sun)
+    walls = [p for p in planes if p.kind == "facade"]       # the ground occludes nothing here
     for p in planes:
         p.mips = mip_pyramid(p.texture.bgra)
-        ambient = np.asarray(day.sky_ambient_bgr) * (day.ground_ambient_factor if p.kind == "ground" else 1.0)
-        p.day_irradiance = (ambient + np.asarray(day.sun_bgr) * max(0.0, float(p.normal @ sun))).astype(np.float32)
-        p.lightmap, p.lightmap_ppm = bake_lightmap(p, lights, np.asarray(night.ambient_bgr))
+        others = [q for q in walls if q is not p]
+        p.lightmap, p.lightmap_ppm = bake_lightmap(p, lights, np.asarray(night.ambient_bgr), others)
+        p.day_lightmap = bake_daylight(p, day, others)
     obstacles = [np.array(BODY_FOOTPRINT)] + [np.array(_box_poly(b)) for b in (PILLAR_BOX, KIOSK_BOX)]
     log.info("scene: %d planes, %.1f M texels, %d lights", len(planes),
              sum(p.texture.bgra.shape[0] * p.texture.bgra.shape[1] for p in planes) / 1e6, len(lights))
@@ -222,21 +248,38 @@ def mip_pyramid(bgra: np.ndarray, min_side: int = 8) -> list:
     return levels
 
 
-def bake_lightmap(plane: Plane, lights, ambient_bgr) -> tuple[np.ndarray, tuple]:
-    """Night irradiance on a grid over the plane (texel centres of a coarse texture)."""
+def lightmap_points(plane: Plane) -> tuple[np.ndarray, tuple, tuple]:
+    """World points at the texel centres of a plane's light map (row 0 at the top, as the
+    texture), the map's shape and its texels per metre."""
     ppm = LIGHTMAP_PPM[plane.kind]
     wl = max(2, int(np.ceil(plane.width * ppm)))
     hl = max(2, int(np.ceil(plane.height * ppm)))
     pu, pv = wl / plane.width, hl / plane.height
-    a = (np.arange(wl) + 0.5) / pu
-    b = plane.height - (np.arange(hl) + 0.5) / pv     # row 0 at the top, as the texture
-    A, B = np.meshgrid(a, b)
-    pts = plane.points(A.ravel(), B.ravel())
+    A, B = np.meshgrid((np.arange(wl) + 0.5) / pu, plane.height - (np.arange(hl) + 0.5) / pv)
+    return plane.points(A.ravel(), B.ravel()), (hl, wl), (pu, pv)
+
+
+def bake_lightmap(plane: Plane, lights, ambient_bgr, occluders=()) -> tuple[np.ndarray, tuple]:
+    """Night irradiance over the plane: ambient + every light, with cast shadows."""
+    pts, shape, ppm = lightmap_points(plane)
     E = np.tile(np.asarray(ambient_bgr, np.float64), (pts.shape[0], 1))
-    n = plane.normal
     for li in lights:
-        E += li.irradiance(pts, n)
-    return E.reshape(hl, wl, 3).astype(np.float32), (pu, pv)
+        E += li.irradiance(pts, plane.normal, occluders)
+    return E.reshape(*shape, 3).astype(np.float32), ppm
+
+
+def bake_daylight(plane: Plane, day: DayLook, occluders=()) -> np.ndarray:
+    """Day irradiance over the plane: sky ambient + the sun where it is not in shadow."""
+    pts, shape, _ = lightmap_points(plane)
+    sun = np.asarray(day.sun_towards, np.float64)
+    sun /= np.linalg.norm(sun)
+    ambient = np.asarray(day.sky_ambient_bgr) * (day.ground_ambient_factor if plane.kind == "ground" else 1.0)
+    cos = max(0.0, float(plane.normal @ sun))
+    lit = np.full(len(pts), cos > 0)
+    if cos > 0:
+        lit &= ~shadowed(pts, np.broadcast_to(sun, pts.shape), np.inf, occluders)
+    E = ambient[None, :] + (lit * cos)[:, None] * np.asarray(day.sun_bgr)[None, :]
+    return E.reshape(*shape, 3).astype(np.float32)
 
 
 def point_in_polygon(xy: np.ndarray, poly: np.ndarray) -> np.ndarray:

@@ -27,13 +27,20 @@ UP = np.array([0.0, 0.0, 1.0])
 
 def look_rotation(yaw: float, pitch: float, roll: float = 0.0) -> np.ndarray:
     """World-to-camera rotation (radians in), rows = camera x (right), y (down), z (forward)."""
-    f = np.array([math.sin(yaw) * math.cos(pitch), math.cos(yaw) * math.cos(pitch), math.sin(pitch)])
-    r = np.cross(f, UP)
-    r /= np.linalg.norm(r)
+    return look_rotations(np.array([yaw]), np.array([pitch]), np.array([roll]))[0]
+
+
+def look_rotations(yaw, pitch, roll) -> np.ndarray:
+    """Vectorised :func:`look_rotation`: (N,) angles -> (N, 3, 3)."""
+    cy, sy, cp, sp = np.cos(yaw), np.sin(yaw), np.cos(pitch), np.sin(pitch)
+    f = np.stack([sy * cp, cy * cp, sp], 1)
+    r = np.stack([cy, -sy, np.zeros_like(cy)], 1)          # f x up, normalised (|f x up| = cos pitch)
     d = np.cross(f, r)
-    R = np.stack([r, d, f])
-    c, s = math.cos(roll), math.sin(roll)
-    return np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]]) @ R
+    R = np.stack([r, d, f], 1)
+    c, s = np.cos(roll), np.sin(roll)
+    Rr = np.zeros((len(c), 3, 3))
+    Rr[:, 0, 0], Rr[:, 0, 1], Rr[:, 1, 0], Rr[:, 1, 1], Rr[:, 2, 2] = c, s, -s, c, 1.0
+    return Rr @ R
 
 
 def yaw_pitch_towards(src: np.ndarray, dst: np.ndarray) -> tuple[float, float]:
@@ -164,11 +171,16 @@ class HeadTrajectory:
         return out
 
     def rotation(self, t: float) -> np.ndarray:
-        yaw, pitch, roll = (float(a[0]) for a in self.angles(t))
-        return look_rotation(yaw, pitch, roll)
+        return look_rotations(*self.angles(t))[0]
 
     def camera(self, name, t, width, height, fx, fy, cx, cy) -> CameraPose:
         return make_camera(name, width, height, fx, fy, cx, cy, self.rotation(t), self.position(t)[0])
+
+    def cameras(self, times, width, height, fx, fy, cx, cy) -> list[CameraPose]:
+        """Cameras at several instants (vectorised), named by index."""
+        Rs = look_rotations(*self.angles(times))
+        Cs = self.position(times)
+        return [make_camera(str(k), width, height, fx, fy, cx, cy, R, C) for k, (R, C) in enumerate(zip(Rs, Cs))]
 
     def angular_speed_deg_s(self, t: float, dt: float = 5e-4) -> float:
         """Instantaneous angular speed of the head (from the GT rotation, central difference)."""
