@@ -219,6 +219,35 @@ def test_two_views_agree_through_the_plane_homography():
     assert err_bad > 3 * err
 
 
+def test_motion_blur_equals_the_average_of_exact_sub_frame_renders():
+    """render_blurred (one padded render re-projected through each sub-pose) against the
+    average of exact renders at the sub-poses: a fast yaw with 2 cm of translation in front
+    of a facade with a pillar (depth edges), 8 sub-frames over about 25 px of motion."""
+    rng = np.random.default_rng(8)
+    planes = []
+    for origin, u, w, h in (([-8.0, 10.0, 0.0], [1.0, 0, 0], 16.0, 10.0),      # facade
+                            ([-0.5, 4.0, 0.0], [1.0, 0, 0], 1.0, 6.0)):       # pillar in front
+        bgra = smooth_random_texture(rng, int(h * 48), int(w * 48))
+        _, pl = one_plane_scene(bgra, origin, u, [0, 0, 1.0], w, h)
+        planes.append(pl)
+    ren = Renderer(Scene(planes, [], []), P.DAY, P.NIGHT)
+    C0 = np.array([0.3, -4.0, 1.7])
+    subs = []
+    for k in range(8):
+        s_ = (k + 0.5) / 8 - 0.5
+        subs.append(camera_looking_at(C0 + [0.02 * s_, 0.0, 0.005 * s_], [0.0 + 6.0 * s_, 10.0, 3.5],
+                                      width=320, height=240, f=250.0))
+    mid = camera_looking_at(C0, [0.0, 10.0, 3.5], width=320, height=240, f=250.0)
+    exact = np.mean([ren.render(c).day for c in subs], axis=0)
+    fast = ren.render_blurred(mid, subs, pad_px=20).day
+    motion = np.linalg.norm(subs[0].project(np.array([[0.0, 10.0, 3.5]]))[0] - subs[-1].project(np.array([[0.0, 10.0, 3.5]]))[0])
+    assert motion > 20
+    err = np.abs(fast - exact).mean() / exact.mean()
+    sharp = ren.render(mid).day
+    assert err < 0.02                                  # resampling a rendered image: ~1 %
+    assert np.abs(sharp - exact).mean() / exact.mean() > 10 * err         # the blur is there
+
+
 def test_cast_shadows_in_the_day_and_night_light_maps():
     """A 2 x 2 x 6 m box on the ground: the ground light map is ambient only where the
     sun ray meets the box (worked out here from the sun direction), sun + ambient elsewhere;
@@ -393,8 +422,8 @@ def test_night_frames_are_darker_and_noisier(synthetic_scene):
 
 
 def test_deterministic_for_a_seed_and_different_for_another(tmp_path):
-    a = generate(tmp_path / "a", seed=11, preset="small", **TINY)
-    b = generate(tmp_path / "b", seed=11, preset="small", **TINY)
+    a = generate(tmp_path / "a", seed=11, preset="small", workers=2, **TINY)
+    b = generate(tmp_path / "b", seed=11, preset="small", workers=1, **TINY)     # in-process
     c = generate(tmp_path / "c", seed=12, preset="small", **TINY)
     assert tree_digest(a) == tree_digest(b)
     assert (a / "images" / "photo_0000.jpg").read_bytes() != (c / "images" / "photo_0000.jpg").read_bytes()

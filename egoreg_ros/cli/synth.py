@@ -29,12 +29,14 @@ def register(sub) -> None:
     p.add_argument("--sequences", type=int, help="number of egocentric sequences (default: from the preset)")
     p.add_argument("--width", type=int, help="sequence frame width (default: from the preset)")
     p.add_argument("--height", type=int, help="sequence frame height (default: from the preset)")
+    p.add_argument("--workers", type=int, help="rendering processes (default: up to 2; the output "
+                   "does not depend on it)")
     p.add_argument("--overwrite", action="store_true", help="replace a non-empty output folder")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    out = generate(args.out, seed=args.seed, preset=args.preset, overwrite=args.overwrite,
+    out = generate(args.out, seed=args.seed, preset=args.preset, overwrite=args.overwrite, workers=args.workers,
                    photos=args.photos, frames=args.frames, sequences=args.sequences,
                    width=args.width, height=args.height)
     print(out)

@@ -32,6 +32,7 @@ import multiprocessing as mp
 import os
 import shutil
 import tempfile
+import threading
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -182,8 +183,10 @@ def _run_all(jobs: list, workers: int):
     """Results of every job, in order (a fork pool of ``workers`` processes, or in-process).
 
     OpenCV's thread pool does not survive fork (a child touching it can hang), so it is
-    stopped before forking (one thread per process, one process per core) and restored."""
-    if workers > 1 and "fork" in mp.get_all_start_methods():
+    stopped before forking (one thread per process, one process per core) and restored.
+    Forking while other Python threads run (a ROS executor, say) could copy a held lock
+    into the children: then the jobs run in-process instead."""
+    if workers > 1 and "fork" in mp.get_all_start_methods() and threading.active_count() == 1:
         threads = cv2.getNumThreads()
         cv2.setNumThreads(1)
         try:
@@ -200,6 +203,9 @@ def _plan_sequence(root: Path, opts: P.SynthOptions, scene, index: int) -> _Sequ
     m = opts.motion
     rng = _rng(opts.seed, _SEQ, index)
     traj = head_trajectory(rng, scene, index, opts.frames / m.fps, m)
+    if len(traj.turns) < m.turns_per_sequence[0]:
+        log.warning("%s: %d frames leave room for %d of the %d fast head turn(s) asked for",
+                    sequence_name(index), opts.frames, len(traj.turns), m.turns_per_sequence[0])
     exp_day, exp_night = _exposure(rng, P.DAY), _exposure(rng, P.NIGHT)
     f = m.focal_factor * opts.width
     intr = (opts.width, opts.height, f, f, (opts.width - 1) / 2, (opts.height - 1) / 2)
