@@ -21,7 +21,7 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created; must be empty)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     p.add_argument("--preset", choices=sorted(PRESETS), default="default",
-                   help="size preset: default (36 photos, 2 x 150 frames at 640x480) or small "
+                   help="size preset: default (36 photos, 2 x 120 frames at 640x480) or small "
                         "(tests: 14 photos, 2 x 45 frames at 320x240)")
     p.add_argument("--small", dest="preset", action="store_const", const="small", help="same as --preset small")
     p.add_argument("--photos", type=int, help="number of daytime photos (default: from the preset)")

@@ -17,8 +17,10 @@ length, over a grid of image points (every 4th pixel), of the scene point seen t
 at mid-exposure, while the shutter is open (``MotionParams.exposure_time_s``, the same by
 day and by night); ``unstable`` is 1 when ``blur_px > MotionParams.unstable_blur_px``
 (8 px by default): such a frame is smeared beyond the scale of the finest local
-features. Frames with motion blur are the average of sub-frame images spaced at most
-``subframe_step_px`` apart (see :meth:`Renderer.render_blurred`).
+features (``egoreg bench synth --blur-curve`` measures SIFT matches against blur_px).
+Frames with motion blur are the average of sub-frame images about ``subframe_step_px``
+apart (at most ``max_subframes``; see :meth:`Renderer.render_blurred`); steady walking
+gives a few pixels, fast head turns tens.
 
 Deterministic: every random draw comes from a numpy Generator seeded by (seed, stream,
 index...), nothing depends on time or on the order work is done in.
@@ -280,7 +282,7 @@ def generate(out_dir, seed: int = 0, preset: str = "default", overwrite: bool = 
              workers: int | None = None, **options) -> Path:
     """Write the synthetic data set to ``out_dir`` and return its path.
 
-    ``preset``: "default" (36 photos, 2 sequences of 150 frames at 640x480) or "small"
+    ``preset``: "default" (36 photos, 2 sequences of 120 frames at 640x480) or "small"
     (tests: a few seconds). ``options`` override fields of :class:`SynthOptions`
     (photos, frames, sequences, width, height, texture_scale...). The data set is built in
     a temporary folder beside ``out_dir`` and renamed into place; an existing non-empty

@@ -71,8 +71,8 @@ class MotionParams:
     # A frame is unstable (unusable for local features) when the image-space motion of the
     # scene during the exposure exceeds this many pixels (max over the image, from GT).
     unstable_blur_px: float = 8.0
-    subframe_step_px: float = 1.5         # motion blur: one sub-frame render per this much motion
-    max_subframes: int = 32
+    subframe_step_px: float = 2.0         # motion blur: one sub-frame per this much image motion
+    max_subframes: int = 24
     focal_factor: float = 0.78            # sequence fx = fy = factor * width (about 65 deg HFOV)
 
 
@@ -82,7 +82,7 @@ class PhotoParams:
     focal_range: tuple = (0.70, 1.30)     # fx / width
     height_range_m: tuple = (1.5, 2.5)
     distance_range_m: tuple = (13.0, 36.0)  # from the building's centre
-    azimuth_range_deg: tuple = (-95.0, 95.0)  # 0 = in front of the main facade
+    azimuth_range_deg: tuple = (-80.0, 80.0)  # 0 = in front of the main facade
     pitch_range_deg: tuple = (-4.0, 22.0)
     roll_sigma_deg: float = 1.5
     min_clearance_m: float = 5.0          # photographers stand back from the walls
@@ -95,7 +95,7 @@ class SynthOptions:
     """What to generate. ``preset`` picks defaults; explicit fields override them."""
     seed: int = 0
     photos: int = 36
-    frames: int = 150                      # per sequence (5 s at 30 Hz)
+    frames: int = 120                      # per sequence (4 s at 30 Hz)
     sequences: int = 2
     width: int = 640                       # sequence frames
     height: int = 480

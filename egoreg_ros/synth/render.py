@@ -29,7 +29,6 @@ from .params import SensorLook
 
 NEAR_M = 0.05
 REMAP_ROW = 1024          # cv2.remap needs maps < 32767 on a side: sample lists are folded
-SRGB_TO_LINEAR = ((np.arange(256) / 255.0) ** 2.2).astype(np.float32)
 
 
 @dataclass
@@ -239,27 +238,23 @@ class Renderer:
         col, row = pl.texel(a, b)
         lev = lam.astype(np.int32)
         frac = lam - lev
-        albedo = np.empty((a.size, 3), np.float32)
-        glow = np.empty(a.size, np.float32)
+        texel = np.empty((a.size, 4), np.float32)       # sRGB albedo (0..255) and glow mask
         counts = np.bincount(lev, minlength=nlev)
         for L in np.flatnonzero(counts):
             m = np.flatnonzero(lev == L) if counts[L] < a.size else slice(None)
             c, r = col[m], row[m]
-            acc3, acc1 = self._sample_level(pl, int(L), c, r)
+            acc = self._sample_level(pl, int(L), c, r)
             if L + 1 < nlev:
-                f = frac[m]
-                n3, n1 = self._sample_level(pl, int(L) + 1, c, r)
-                acc3 += (n3 - acc3) * f[:, None]
-                acc1 += (n1 - acc1) * f
-            albedo[m] = acc3
-            glow[m] = acc1
-        return albedo, glow
+                acc += (self._sample_level(pl, int(L) + 1, c, r) - acc) * frac[m][:, None]
+            texel[m] = acc
+        # mip levels are blended in sRGB (as 8-bit texture hardware does), then linearised
+        albedo = cv2.pow(texel[:, :3] * np.float32(1 / 255.0), 2.2)
+        return albedo.reshape(-1, 3), texel[:, 3] * np.float32(1 / 255.0)
 
     @staticmethod
     def _sample_level(pl, level, col, row):
         s = np.float32(0.5 ** level)   # pyrDown: level-L texel i is centred on level-0 texel 2^L i
-        px = sample(pl.mips[level], col * s, row * s)
-        return SRGB_TO_LINEAR[px[:, :3]], px[:, 3].astype(np.float32) * np.float32(1 / 255.0)
+        return sample(pl.mips[level], col * s, row * s).astype(np.float32)
 
     def _background(self, sel, W, M, day, night):
         """Sky above the horizon, far ground below it: functions of the ray direction only."""
