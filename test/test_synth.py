@@ -476,3 +476,8 @@ def test_cli_writes_a_data_set(tmp_path, capsys):
     assert len(read_cameras_csv(out / "cameras.csv")) == 3
     assert len(read_cameras_csv(out / "sequences" / "walk_a" / "cameras.csv")) == 8
     assert cv2.imread(str(out / "sequences/walk_a/images_night/000007.png")).shape == (120, 160, 3)
+    # the benchmark reads it (smoke: the figures themselves are in docs/BENCHMARKS.md)
+    assert cli_main(["bench", "synth", "--data", str(out), "--frames", "1"]) == 0
+    printed = capsys.readouterr().out
+    assert "day photo vs next day photo" in printed and "walk_a labels" in printed
+    assert cli_main(["bench", "synth", "--data", str(tmp_path)]) == 2

@@ -1,9 +1,10 @@
-"""Every tunable number of the synthetic data set, in one place.
+"""The tunable numbers of the synthetic data set, in one place.
 
 Looks (day, night), the shared sensor model, the head motion of the egocentric sequences,
-the photo collection and the size presets. Radiance is linear (an albedo of 1 under an
+the photo collection and the size presets. (The landmark's geometry and where its lights
+stand are the scene itself: scene.py.) Radiance is linear (an albedo of 1 under an
 irradiance of 1 gives 1); the sensor maps ``radiance * exposure`` = 1 to full scale
-before gamma. Everything here is recorded in ``scene.json``.
+before gamma. Everything here, and the scene, is recorded in ``scene.json``.
 """
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ GENERATOR_VERSION = "1.0"
 class SensorLook:
     """A lighting condition and the camera settings used under it."""
     exposure: float               # radiance -> [0, 1] of full scale (before noise and gamma)
-    exposure_jitter: float        # photos: log-normal sigma of a per-photo exposure factor
+    exposure_jitter: float        # log-normal sigma of a per-photo (per-sequence) exposure factor
     optics_blur_sigma: float      # Gaussian PSF of lens + sensor (pixels)
     full_well: float              # electrons at full scale: shot noise variance = electrons
     read_noise: float             # electrons, Gaussian
@@ -105,6 +106,8 @@ class SynthOptions:
     photo: PhotoParams = field(default_factory=PhotoParams)
 
     def validate(self) -> "SynthOptions":
+        if self.seed < 0:
+            raise ValueError("seed must be >= 0")
         if self.photos < 2:
             raise ValueError("photos must be >= 2")
         if self.sequences < 0:

@@ -9,9 +9,9 @@ bounding box is taken), unlike a whole-plane perspective warp.
 Texture filtering is trilinear mip-mapping: the footprint of a pixel in texels comes from
 the analytic Jacobian of the pixel -> texture map (a homography per plane), the mip level
 is log2 of its larger axis, and the two nearest levels are sampled bilinearly with
-cv2.remap and blended. Lighting is done in linear radiance (textures are sRGB): by day a
-the plane's baked sun + sky light map, by night its baked floodlight map plus glowing windows
-(both with cast shadows, see scene.py).
+cv2.remap and blended (in sRGB, as 8-bit texture hardware does). Lighting is done in
+linear radiance: by day with the plane's baked sun + sky light map, by night with its baked
+floodlight map plus glowing windows (both with cast shadows, see scene.py).
 
 The sensor model (:func:`develop`) scales radiance by the exposure, blurs with the optics'
 PSF, adds heteroscedastic (Poisson-Gaussian, Gaussian-approximated) noise in electrons,
@@ -141,6 +141,7 @@ class Renderer:
 
     # ------------------------------------------------------------ shading
     def render(self, cam: CameraPose) -> Render:
+        """Day and night radiance, depth and plane index of one (instantaneous) view."""
         H, W = int(cam.height), int(cam.width)
         depth, index, A, B = self.geometry(cam)
         M = ray_matrix(cam)

@@ -173,9 +173,6 @@ class HeadTrajectory:
     def rotation(self, t: float) -> np.ndarray:
         return look_rotations(*self.angles(t))[0]
 
-    def camera(self, name, t, width, height, fx, fy, cx, cy) -> CameraPose:
-        return make_camera(name, width, height, fx, fy, cx, cy, self.rotation(t), self.position(t)[0])
-
     def cameras(self, times, width, height, fx, fy, cx, cy) -> list[CameraPose]:
         """Cameras at several instants (vectorised), named by index."""
         Rs = look_rotations(*self.angles(times))
