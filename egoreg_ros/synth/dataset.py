@@ -304,6 +304,9 @@ def generate(out_dir, seed: int = 0, preset: str = "default", overwrite: bool = 
     except OSError as exc:
         raise InputError(f"cannot create the output folder beside {out}: {exc.strerror or exc}") from None
     try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o777 & ~umask)                 # mkdtemp makes it private (0700)
         _build(tmp, opts, default_workers() if workers is None else max(1, int(workers)))
         if out.exists():
             old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
