@@ -328,7 +328,7 @@ def test_layout_and_ground_truth_files(synthetic_scene):
         d = root / "sequences" / s
         gt = read_cameras_csv(d / "cameras.csv")
         labels = read_labels(d / "labels.csv")
-        assert list(labels[0]) == ["name", "unstable", "angular_speed_deg_s", "blur_px"]
+        assert list(labels[0]) == ["name", "unstable", "angular_speed_deg_s", "blur_px", "landmark_fraction"]
         names = sorted(gt)
         assert names == [f"{i:06d}.png" for i in range(45)] == [r["name"] for r in labels]
         assert names == sorted(p.name for p in (d / "images").iterdir()) == \
@@ -481,3 +481,44 @@ def test_cli_writes_a_data_set(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "day photo vs next day photo" in printed and "walk_a labels" in printed
     assert cli_main(["bench", "synth", "--data", str(tmp_path)]) == 2
+
+
+def test_landmark_fraction_is_the_projected_facade_coverage(synthetic_scene):
+    """landmark_fraction against an independent rasterisation: the union of the facades'
+    projected quadrilaterals (scene.json's planes; frames where no facade straddles the
+    camera plane)."""
+    import json
+    planes = []
+    for p in json.loads((synthetic_scene / "scene.json").read_text())["planes"]:
+        if p["kind"] == "ground":
+            continue
+        o, u, v = (np.array(p[k], float) for k in ("origin", "u", "v"))
+        a, b = u * p["width_m"], v * p["height_m"]
+        planes.append(np.array([o, o + a, o + a + b, o + b]))
+    checked = []
+    for d in sorted((synthetic_scene / "sequences").iterdir()):
+        gt = read_cameras_csv(d / "cameras.csv")
+        checked += _check_coverage(planes, gt, read_labels(d / "labels.csv"))
+    assert len(checked) >= 40 and max(checked) - min(checked) > 0.2  # head turns change the coverage
+
+
+def _check_coverage(planes, gt, labels):
+    fracs = []
+    for r in labels:
+        cam = gt[r["name"]]
+        mask = np.zeros((cam.height, cam.width), np.uint8)
+        straddles = False
+        for corners in planes:
+            uv, z = cam.project(corners)
+            if np.all(z <= 0):
+                continue                      # behind the camera: not in view
+            if np.any(z <= 0.05):
+                straddles = True              # a clipped polygon: not rasterised here
+                break
+            cv2.fillPoly(mask, [np.round(uv).astype(np.int32)], 1)
+        if straddles:
+            continue
+        frac = float(r["landmark_fraction"])
+        assert abs(frac - mask.mean()) < 0.05, (r["name"], frac, mask.mean())
+        fracs.append(frac)
+    return fracs

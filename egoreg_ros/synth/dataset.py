@@ -9,7 +9,7 @@ Layout (the registration/ and video/ folders of the shared data use the same one
     DIR/sequences/<name>/images/000000.png ...        30 Hz egocentric frames by day
     DIR/sequences/<name>/images_night/000000.png ...  the same trajectory at night
     DIR/sequences/<name>/cameras.csv                  GT per frame (pose at mid-exposure)
-    DIR/sequences/<name>/labels.csv        name,unstable,angular_speed_deg_s,blur_px
+    DIR/sequences/<name>/labels.csv        name,unstable,angular_speed_deg_s,blur_px,landmark_fraction
 
 Labels, from the ground-truth motion only: ``angular_speed_deg_s`` is the head's
 instantaneous angular speed at mid-exposure; ``blur_px`` is the largest image-space path
@@ -18,6 +18,9 @@ at mid-exposure, while the shutter is open (``MotionParams.exposure_time_s``, th
 day and by night); ``unstable`` is 1 when ``blur_px > MotionParams.unstable_blur_px``
 (8 px by default): such a frame is smeared beyond the scale of the finest local
 features (``egoreg bench synth --blur-curve`` measures SIFT matches against blur_px).
+``landmark_fraction`` is the fraction of the frame (at mid-exposure) covered by the
+landmark's facades (not ground, not sky): after a head turn the wearer may look away from
+the landmark, and such a frame cannot be registered whatever the matcher.
 Frames with motion blur are the average of sub-frame images about ``subframe_step_px``
 apart (at most ``max_subframes``; see :meth:`Renderer.render_blurred`); steady walking
 gives a few pixels, fast head turns tens.
@@ -174,7 +177,16 @@ def _frame_job(j: int, i: int) -> tuple[CameraPose, str]:
     _write_image(seq.folder / "images" / fname, develop(r.day, P.DAY, seq.exposure_day, rng))
     _write_image(seq.folder / "images_night" / fname, develop(r.night, P.NIGHT, seq.exposure_night, rng))
     speed = seq.traj.angular_speed_deg_s(t)
-    return cam, f"{fname},{int(blur > m.unstable_blur_px)},{speed:.3f},{blur:.3f}"
+    frac = landmark_fraction(J.renderer, cam)
+    return cam, f"{fname},{int(blur > m.unstable_blur_px)},{speed:.3f},{blur:.3f},{frac:.3f}"
+
+
+def landmark_fraction(renderer: Renderer, cam: CameraPose) -> float:
+    """Fraction of the view covered by the landmark's facades (the last plane is the ground),
+    from a 1/16-scale ray cast."""
+    idx = renderer.geometry(cam.scaled(1 / 16))[1]
+    ground = len(renderer.scene.planes) - 1
+    return float(((idx >= 0) & (idx != ground)).mean())
 
 
 def _run_job(job: tuple):
@@ -221,14 +233,8 @@ def _build(root: Path, opts: P.SynthOptions, workers: int) -> None:
     scene = build_scene(_rng(opts.seed, _SCENE), opts.texture_scale, P.DAY, P.NIGHT)
     log.info("scene built (%.1f s)", time.perf_counter() - t0)
     renderer = Renderer(scene, P.DAY, P.NIGHT)
-    ground = len(scene.planes) - 1
-
-    def building_fraction(cam):
-        idx = renderer.geometry(cam.scaled(1 / 16))[1]
-        return float(((idx >= 0) & (idx != ground)).mean())
-
     photos = photo_cameras(_rng(opts.seed, _PHOTOS), scene, opts.photos, opts.photo_sizes, opts.photo,
-                           building_fraction)
+                           lambda cam: landmark_fraction(renderer, cam))
     sequences = [_plan_sequence(root, opts, scene, j) for j in range(opts.sequences)]
     for d in ["images", "images_night"] + [f"sequences/{s.name}/{k}" for s in sequences
                                            for k in ("images", "images_night")]:
@@ -254,7 +260,8 @@ def _build(root: Path, opts: P.SynthOptions, workers: int) -> None:
     for j, seq in enumerate(sequences):
         write_cameras_csv(seq.folder / "cameras.csv", cams[j])
         atomic_write_text(seq.folder / "labels.csv",
-                          "name,unstable,angular_speed_deg_s,blur_px\n" + "\n".join(rows[j]) + "\n")
+                          "name,unstable,angular_speed_deg_s,blur_px,landmark_fraction\n"
+                          + "\n".join(rows[j]) + "\n")
         n_unstable = sum(int(r.split(",")[1]) for r in rows[j])
         log.info("%s: %d frames, %d unstable, %d fast head turns", seq.name, len(rows[j]), n_unstable,
                  len(seq.traj.turns))
