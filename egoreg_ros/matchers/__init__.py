@@ -6,6 +6,10 @@ from .base import DbImage, Matcher, QueryFrame, SequenceRequiredError  # noqa: F
 # method name -> (module, class). Imported lazily: learned matchers need torch.
 _REGISTRY = {
     "sift": ("nearest_neighbor", "RatioTestMatcher"),
+    "torki": ("embedding", "TorkiMatcher"),
+    "eq4": ("embedding", "Eq4Matcher"),
+    "sp": ("embedding", "SpatialMatcher"),
+    "sp_temp": ("embedding", "SpatioTemporalMatcher"),
 }
 
 

@@ -1,0 +1,113 @@
+"""One-to-one assignment in the embedding: the Hungarian algorithm plus Lowe's ratio test.
+
+The paper treats the embedded query and database keypoints as the two sides of a bipartite
+graph, solves the assignment with the Hungarian algorithm and keeps a pair only if it passes
+the ratio test against the second-closest database keypoint. A dense (p x q) Hungarian costs
+~0.1 s at 2000 x 1500, too slow for 25 database images per frame, so the assignment is solved
+on candidate pairs: each query keypoint's ``candidates`` nearest database keypoints in the
+embedding, plus one private "unassigned" option of cost higher than every candidate (so a
+full matching always exists and a query keypoint stays unassigned only when its candidates
+are taken). ``scipy.sparse.csgraph.min_weight_full_bipartite_matching`` (LAPJVsp) solves it.
+A pair that survives the ratio test has its query's nearest database keypoint as partner
+(otherwise its distance ratio to the closest other one is >= 1), and that partner is always
+among the candidates, so restricting to candidates changes which of two query keypoints
+competing for one database keypoint wins only when the dense optimum would route around
+through non-candidate pairs.
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import min_weight_full_bipartite_matching
+
+
+def embedding_distances(zq: np.ndarray, zd: np.ndarray, comp_q: np.ndarray, comp_d: np.ndarray) -> np.ndarray:
+    """(p, q) Euclidean distances in the embedding; +inf across components or for isolated nodes."""
+    zq = np.nan_to_num(np.asarray(zq, np.float32))
+    zd = np.nan_to_num(np.asarray(zd, np.float32))
+    d2 = np.einsum("ij,ij->i", zq, zq)[:, None] + np.einsum("ij,ij->i", zd, zd)[None, :] - 2.0 * (zq @ zd.T)
+    dist = np.sqrt(np.maximum(d2, 0.0, out=d2), out=d2)
+    comp_q, comp_d = np.asarray(comp_q), np.asarray(comp_d)
+    if (comp_q < 0).any() or (comp_d < 0).any() or len(np.unique(np.concatenate([comp_q, comp_d]))) > 1:
+        bad = (comp_q[:, None] != comp_d[None, :]) | (comp_q[:, None] < 0) | (comp_d[None, :] < 0)
+        dist[bad] = np.inf
+    return dist
+
+
+def candidates(cost: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each row's k lowest-cost columns, sorted by cost: (p, k) columns and (p, k) costs."""
+    k = min(k, cost.shape[1])
+    cols = np.argpartition(cost, k - 1, axis=1)[:, :k] if k < cost.shape[1] else \
+        np.tile(np.arange(cost.shape[1]), (cost.shape[0], 1))
+    vals = np.take_along_axis(cost, cols, axis=1)
+    order = np.argsort(vals, axis=1, kind="stable")
+    return np.take_along_axis(cols, order, axis=1), np.take_along_axis(vals, order, axis=1)
+
+
+def hungarian_on_candidates(cols: np.ndarray, vals: np.ndarray, q: int) -> np.ndarray:
+    """Min-cost one-to-one (row, col) pairs over the candidate pairs (see module docstring)."""
+    p, k = cols.shape
+    rows = np.repeat(np.arange(p), k)
+    c_idx, c = cols.ravel(), vals.ravel().astype(np.float64)
+    ok = np.isfinite(c)
+    rows, c_idx, c = rows[ok], c_idx[ok], c[ok]
+    if c.size == 0:
+        return np.zeros((0, 2), np.int64)
+    # LAPJVsp treats stored zeros as missing edges: shift all costs to be positive
+    c = c - c.min() + 1.0
+    unassigned = 2.0 * c.max() + 1.0
+    B = sp.csr_matrix((np.concatenate([c, np.full(p, unassigned)]),
+                       (np.concatenate([rows, np.arange(p)]), np.concatenate([c_idx, q + np.arange(p)]))),
+                      shape=(p, q + p))
+    r, cc = min_weight_full_bipartite_matching(B)
+    real = cc < q
+    return np.stack([r[real], cc[real]], axis=1).astype(np.int64)
+
+
+def hungarian(cost: np.ndarray, k: int = 8) -> np.ndarray:
+    """(M, 2) one-to-one (row, col) pairs minimising the total cost over each row's k nearest.
+
+    Rows may stay unassigned (at a cost above every candidate) when their candidates are
+    taken; infinite costs are never assigned.
+    """
+    cost = np.asarray(cost)
+    if cost.size == 0:
+        return np.zeros((0, 2), np.int64)
+    cols, vals = candidates(cost, k)
+    return hungarian_on_candidates(cols, vals, cost.shape[1])
+
+
+def ratio_filter(cost: np.ndarray, pairs: np.ndarray, ratio: float = 0.8) -> np.ndarray:
+    """Keep (i, j) when cost[i, j] < ratio * (the smallest cost[i, j'] over j' != j)."""
+    if len(pairs) == 0:
+        return pairs
+    i, j = pairs[:, 0], pairs[:, 1]
+    row = np.array(cost[i], dtype=np.float64)
+    d = row[np.arange(len(i)), j].copy()
+    row[np.arange(len(i)), j] = np.inf
+    second = row.min(axis=1)
+    keep = np.isfinite(d) & (d < ratio * second)
+    return pairs[keep]
+
+
+def assign(cost: np.ndarray, ratio: float = 0.8, k: int = 8) -> np.ndarray:
+    """Hungarian assignment on ``cost`` followed by the ratio test: (M, 2) int64 pairs.
+
+    Same result as ``ratio_filter(cost, hungarian(cost, k), ratio)``, with the ratio test read
+    off the candidate lists: a pair can only pass when its column is the row's nearest (else
+    the ratio to that nearest one is >= 1), and then the closest other column is the row's
+    second candidate.
+    """
+    cost = np.asarray(cost)
+    p, q = cost.shape
+    if p == 0 or q == 0:
+        return np.zeros((0, 2), np.int64)
+    cols, vals = candidates(cost, k)
+    pairs = hungarian_on_candidates(cols, vals, q)
+    if len(pairs) == 0:
+        return pairs
+    i, j = pairs[:, 0], pairs[:, 1]
+    d = cost[i, j]
+    second = vals[i, 1] if vals.shape[1] > 1 else np.full(len(i), np.inf)
+    keep = (cols[i, 0] == j) & np.isfinite(d) & (d < ratio * second)
+    return pairs[keep]

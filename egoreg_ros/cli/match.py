@@ -1,0 +1,137 @@
+"""``egoreg match IMG1 IMG2 --method M [--sequence DIR] --out matches.csv``: match one pair.
+
+IMG1 is the query (frame T), IMG2 the database image. The output has one match per line,
+``x1,y1,x2,y2`` in pixels of the original images (OpenCV convention, first pixel centre at
+(0, 0)), so any matcher's output can be scored independently. For ``sp_temp`` the frames
+preceding IMG1 come from ``--sequence DIR`` (image files in file-name order; if IMG1 is in
+DIR, the frames before it): the last K (``--window-length``) of them form the window through
+which IMG1's keypoints are tracked. Every keypoint of IMG2 takes part (a pair has no 3D
+points to restrict to).
+"""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..config import LocalizerConfig
+from ..io_utils import InputError, atomic_write_text, list_images, read_gray
+
+log = logging.getLogger(__name__)
+
+_KLT = dict(winSize=(21, 21), maxLevel=3,
+            criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.01))
+_FB_MAX_PX = 1.0
+
+
+def register(sub) -> None:
+    from ..matchers import available_methods
+    p = sub.add_parser("match", help="match two images with any method, write x1,y1,x2,y2",
+                       description=__doc__.split("\n\n", 1)[1] if __doc__ else None)
+    p.add_argument("image1", help="query image (frame T)")
+    p.add_argument("image2", help="database image")
+    p.add_argument("--method", default="sift", choices=available_methods(),
+                   help="matcher (default: sift); sp_temp needs --sequence")
+    p.add_argument("--sequence", metavar="DIR", default=None,
+                   help="folder with the frames preceding IMAGE1 (file-name order), for sp_temp")
+    p.add_argument("--out", required=True, help="output CSV (x1,y1,x2,y2 per match)")
+    LocalizerConfig.add_arguments(p, only={"features", "ratio", "embedding_dim", "context_roi_scale",
+                                           "window_length", "sift_max_keypoints"})
+    p.set_defaults(func=run)
+
+
+def previous_frames(sequence_dir, image1, K: int) -> list[Path]:
+    """The last K frames of ``sequence_dir`` before ``image1`` (file-name order)."""
+    folder = Path(sequence_dir)
+    names = list_images(folder)
+    me = Path(image1).resolve()
+    paths = [folder / n for n in names]
+    if any(p.resolve() == me for p in paths):
+        paths = paths[:[p.resolve() for p in paths].index(me)]
+    if not paths:
+        raise InputError(f"{folder}: no frames before {Path(image1).name}")
+    return paths[-K:]
+
+
+def klt_tracks(current: np.ndarray, previous: list[np.ndarray], keypoints: np.ndarray):
+    """Tracks of ``keypoints`` of ``current`` back through ``previous`` (newest first).
+
+    Pyramidal LK with a forward-backward check (round trip within 1 px) at every step; lost
+    points get NaN positions from there on and valid = False. A stand-in for
+    ``window.SlidingWindow`` used by ``egoreg match --sequence`` only.
+    """
+    from ..window import Tracks
+    kp = np.asarray(keypoints, np.float32).reshape(-1, 2)
+    pos = np.full((len(previous) + 1, len(kp), 2), np.nan, np.float32)
+    pos[0] = kp
+    alive = np.ones(len(kp), bool)
+    frames = [current] + list(previous)
+    h, w = current.shape
+    for step in range(1, len(frames)):
+        idx = np.flatnonzero(alive)
+        if idx.size == 0:
+            break
+        if frames[step].shape != current.shape:
+            raise InputError("sequence frames must all have the size of IMAGE1")
+        start = pos[step - 1, idx].reshape(-1, 1, 2)
+        fwd, st_f, _ = cv2.calcOpticalFlowPyrLK(frames[step - 1], frames[step], start, None, **_KLT)
+        back, st_b, _ = cv2.calcOpticalFlowPyrLK(frames[step], frames[step - 1], fwd, None, **_KLT)
+        fwd = fwd.reshape(-1, 2)
+        fb = np.linalg.norm(back.reshape(-1, 2) - start.reshape(-1, 2), axis=1)
+        inside = (fwd[:, 0] >= 0) & (fwd[:, 0] <= w - 1) & (fwd[:, 1] >= 0) & (fwd[:, 1] <= h - 1)
+        ok = (st_f.ravel() == 1) & (st_b.ravel() == 1) & (fb <= _FB_MAX_PX) & inside
+        pos[step, idx[ok]] = fwd[ok]
+        alive[idx[~ok]] = False
+    return Tracks(positions=pos, valid=alive)
+
+
+def match_pair(image1: np.ndarray, image2: np.ndarray, method: str, cfg: LocalizerConfig,
+               previous: list[np.ndarray] | None = None) -> np.ndarray:
+    """(M, 4) float64 matches x1 y1 x2 y2 of the two grey images with ``method``."""
+    from ..features import get_extractor
+    from ..matchers import DbImage, QueryFrame, get_matcher
+    conf = {"ratio": cfg.ratio}
+    if method in ("torki", "eq4", "sp", "sp_temp"):
+        conf.update(features=cfg.feature_kind, embedding_dim=cfg.embedding_dim,
+                    context_roi_scale=cfg.context_roi_scale, window_length=cfg.window_length)
+    matcher = get_matcher(method, **conf)
+    kind = matcher.feature_kind
+    ext_conf = {"max_keypoints": cfg.sift_max_keypoints} if kind == "sift" else {}
+    extractor = get_extractor(kind, **ext_conf)
+    f1, f2 = extractor.extract(image1), extractor.extract(image2)
+    tracks = klt_tracks(image1, previous, f1.keypoints) if previous else None
+    query = QueryFrame(image=image1, features=f1, tracks=tracks)
+    db = DbImage(name="image2", features=f2, point3D_ids=np.arange(len(f2)), image=image2)
+    pairs = matcher.match(query, db)
+    return np.hstack([f1.keypoints[pairs[:, 0]], f2.keypoints[pairs[:, 1]]]).astype(np.float64)
+
+
+def write_matches_csv(path, matches: np.ndarray) -> None:
+    lines = ["x1,y1,x2,y2"] + [",".join(f"{v:.3f}" for v in row) for row in np.asarray(matches).reshape(-1, 4)]
+    atomic_write_text(path, "\n".join(lines) + "\n")
+
+
+def run(args) -> int:
+    from . import CliError
+    from ..matchers import SequenceRequiredError
+    cfg = LocalizerConfig.from_args(args)
+    img1, img2 = read_gray(args.image1), read_gray(args.image2)
+    previous = None
+    if args.sequence:
+        if args.method != "sp_temp":
+            log.warning("--sequence is only used by sp_temp; ignored for %s", args.method)
+        else:
+            paths = previous_frames(args.sequence, args.image1, cfg.window_length)
+            previous = [read_gray(p) for p in reversed(paths)]      # newest first
+            if len(paths) < cfg.window_length:
+                log.warning("only %d previous frames in %s (window length %d)", len(paths),
+                            args.sequence, cfg.window_length)
+    try:
+        matches = match_pair(img1, img2, args.method, cfg, previous)
+    except SequenceRequiredError as exc:
+        raise CliError(f"{exc}; a single pair has no sequence") from None
+    write_matches_csv(args.out, matches)
+    log.info("%d matches (%s) -> %s", len(matches), args.method, args.out)
+    return 0

@@ -1,0 +1,267 @@
+"""The joint Laplacian embedding of a query frame's and a database image's keypoints (Eq. 4-11).
+
+Graph on the p + q keypoints (query first, then database):
+- query-to-database weights ``W_qd = P * R`` (Eq. 4): Gaussian affinities of the local
+  descriptors, ``P = exp(-||f_i - f_j||^2 / s_f^2)``, times those of the context
+  descriptors, ``R = exp(-||c_i - c_j||^2 / s_c^2)`` (``torki``: P alone);
+- query-to-query weights ``W_qq = S * G`` (Eq. 7-11) for the spatial variants: spatial
+  ``S = exp(-||x_i - x_j||^2 / s_s^2)`` in frame T times, with a window, temporal stability
+  ``G = exp(-sum_p (||x_i^{T-p} - x_j^{T-p}|| - ||x_i^T - x_j^T||)^2 / s_g^2)``;
+- no database-to-database edges: the paper's objective (Eq. 7, 10) sums only query-db and
+  query-query terms.
+
+Embedding: L = D - W, the generalised eigenproblem ``L z = lambda D z`` and the eigenvectors of
+the ``dim`` smallest non-trivial eigenvalues (paper: 60), normalised ``Z^T D Z = I`` and
+``Z^T D 1 = 0``. It is solved as the equivalent symmetric problem on ``M = D^-1/2 W D^-1/2``
+(mu = 1 - lambda, z = D^-1/2 y) with the trivial solution y0 = D^1/2 1 deflated, by ARPACK
+(``scipy.sparse.linalg.eigsh``, float32 operator, relative residual tolerance ``EIG_TOL``)
+followed by a float64 Rayleigh-Ritz step, or by LAPACK (``scipy.linalg.eigh``) for small
+components. The bottom spectrum of these graphs is tightly clustered (the 60th eigenvalue of
+M is typically within 1e-3 of 1), so a tight tolerance costs seconds (ARPACK at machine
+precision: ~9 s for 2,000 nodes) without changing the matches, which depend on the spanned
+subspace, not on individual eigenvectors; docs/BENCHMARKS.md compares the matches of the
+default tolerance with the dense LAPACK solution.
+
+Engineering choices (the paper leaves them open; see docs/BENCHMARKS.md):
+- Sparse graphs. Each query keypoint keeps its ``k`` best database candidates by the combined
+  kernel exponent and each database keypoint its ``k`` best query candidates (union); the
+  spatial graph keeps each query keypoint's ``k_spatial`` nearest neighbours in the image
+  (union). Affinities outside these k-NN graphs are zero, and so are weights below 1e-8
+  (``EDGE_MIN``): a part of the graph tied to the rest only by such weights is numerically a
+  separate component and is treated as one.
+- Scale-free bandwidths, one rule for every kernel: ``s^2`` is the median over the query
+  keypoints of the squared distance to their nearest candidate: for P and R the nearest
+  database keypoint in descriptor / context space, for S the nearest other keypoint of the
+  frame. For G it is the median of the temporal deviation sums over the spatial edges,
+  floored at ``K * (1 px)^2`` (KLT's accuracy) so that a rigidly moving set is not penalised
+  for tracking noise. The weights of Eq. 7's two terms are uniform (no relative factor), as
+  in the paper.
+- Connected components. A graph that falls apart has one zero eigenvalue per component, a
+  degenerate bottom spectrum. Each component is embedded on its own (its constant vector is its
+  trivial solution) with up to ``dim`` dimensions, those with lambda < 1 (this only bites
+  in components smaller than dim, where all modes would otherwise be kept, including the
+  oscillating ones that push neighbours apart); distances across components are infinite (the
+  null-space indicators separate them), so matches never cross components.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+from scipy.sparse.linalg import ArpackNoConvergence, LinearOperator, eigsh
+from scipy.spatial import cKDTree
+
+log = logging.getLogger(__name__)
+
+DENSE_SOLVER_MAX = 200      # components up to this size are solved densely (LAPACK)
+EIG_TOL = 0.1               # ARPACK relative residual tolerance (see module docstring)
+EDGE_MIN = 1e-8            # weights below this are numerically no edge (components are structural)
+TRACK_NOISE_PX = 1.0        # floor of the temporal bandwidth, per frame (KLT accuracy)
+
+
+# ------------------------------------------------------------------ affinities
+def squared_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(p, q) squared Euclidean distances between rows (float32, clipped at 0)."""
+    a = np.asarray(a, np.float32)
+    b = np.asarray(b, np.float32)
+    d2 = np.einsum("ij,ij->i", a, a)[:, None] + np.einsum("ij,ij->i", b, b)[None, :] - 2.0 * (a @ b.T)
+    return np.maximum(d2, 0.0, out=d2)
+
+
+def nn_bandwidth(a: np.ndarray, b: np.ndarray, max_rows: int = 256) -> float:
+    """s^2 = median over the rows of ``a`` of the squared distance to their nearest row of ``b``.
+
+    Estimated on at most ``max_rows`` evenly spaced rows of ``a`` (deterministic): the median
+    of 256 samples is within a few percent of the full one and saves a full distance matrix.
+    """
+    if len(a) == 0 or len(b) == 0:
+        return 1.0
+    rows = np.linspace(0, len(a) - 1, min(len(a), max_rows)).round().astype(np.int64)
+    s2 = float(np.median(squared_distances(a[rows], b).min(axis=1)))
+    return s2 if s2 > 0 else 1.0
+
+
+def knn_union(cost: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Row/col indices of the union of each row's and each column's k lowest-cost entries."""
+    p, q = cost.shape
+    kr, kc = min(k, q), min(k, p)
+    if kr == 0 or kc == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    cols = np.argpartition(cost, kr - 1, axis=1)[:, :kr]
+    rows = np.argpartition(cost.T, kc - 1, axis=1)[:, :kc]
+    r = np.concatenate([np.repeat(np.arange(p), kr), rows.ravel()])
+    c = np.concatenate([cols.ravel(), np.repeat(np.arange(q), kc)])
+    key = np.unique(r.astype(np.int64) * q + c)
+    return key // q, key % q
+
+
+def cross_affinity(desc_q: np.ndarray, desc_db: np.ndarray, k: int,
+                   ctx_q: np.ndarray | None = None, ctx_db: np.ndarray | None = None) -> sp.csr_matrix:
+    """Sparse (p, q) query-to-database weights: P (descriptors only) or P * R (with contexts).
+
+    The weight of a candidate is ``exp(-(d_f^2 / s_f^2 + d_c^2 / s_c^2))``, the product of the
+    two Gaussian kernels; it is computed as one squared distance between the concatenated,
+    bandwidth-scaled vectors [f / s_f, c / s_c]. Candidates are the k-NN union under that same
+    exponent.
+    """
+    p, q = len(desc_q), len(desc_db)
+    if p == 0 or q == 0:
+        return sp.csr_matrix((p, q), dtype=np.float64)
+    sf = np.float32(1.0 / np.sqrt(nn_bandwidth(desc_q, desc_db)))
+    u, v = [np.asarray(desc_q, np.float32) * sf], [np.asarray(desc_db, np.float32) * sf]
+    if ctx_q is not None:
+        sc = np.float32(1.0 / np.sqrt(nn_bandwidth(ctx_q, ctx_db)))
+        u.append(np.asarray(ctx_q, np.float32) * sc)
+        v.append(np.asarray(ctx_db, np.float32) * sc)
+    expo = squared_distances(np.hstack(u), np.hstack(v)).astype(np.float64)
+    r, c = knn_union(expo, k)
+    w = np.exp(-expo[r, c])
+    keep = w > EDGE_MIN
+    return sp.csr_matrix((w[keep], (r[keep], c[keep])), shape=(p, q))
+
+
+def spatial_edges(xy: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """Undirected k-NN edges (i < j) of image positions and the spatial bandwidth s_s^2
+    (median over keypoints of the squared distance to the nearest other keypoint)."""
+    n = len(xy)
+    if n < 2:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), 1.0
+    kk = min(k, n - 1)
+    dist, nb = cKDTree(xy).query(xy, k=kk + 1)
+    i = np.repeat(np.arange(n), kk)
+    j = nb[:, 1:].ravel()
+    a, b = np.minimum(i, j), np.maximum(i, j)
+    key = np.unique(a.astype(np.int64) * n + b)
+    s2 = float(np.median(dist[:, 1] ** 2))
+    return key // n, key % n, s2 if s2 > 0 else 1.0
+
+
+def spatial_weights(xy: np.ndarray, i: np.ndarray, j: np.ndarray, s2: float) -> np.ndarray:
+    """S_ij = exp(-||x_i - x_j||^2 / s_s^2)."""
+    d2 = np.sum((xy[i] - xy[j]) ** 2, axis=1).astype(np.float64)
+    return np.exp(-d2 / s2)
+
+
+def temporal_weights(positions: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """G_ij (Eq. 11) from track positions (K+1, n, 2), positions[0] = frame T.
+
+    The deviation of every previous frame's pairwise distance from frame T's, squared and summed
+    over the K frames; s_g^2 = max(median over the edges, K * TRACK_NOISE_PX^2).
+    """
+    positions = np.asarray(positions, np.float64)
+    K = positions.shape[0] - 1
+    if K < 1 or i.size == 0:
+        return np.ones(i.shape, np.float64)
+    dist = np.linalg.norm(positions[:, i] - positions[:, j], axis=2)     # (K+1, e)
+    dev = np.sum((dist[1:] - dist[0][None]) ** 2, axis=0)
+    s2 = max(float(np.median(dev)), K * TRACK_NOISE_PX ** 2)
+    return np.exp(-dev / s2)
+
+
+def within_query_affinity(xy: np.ndarray, k: int, track_positions: np.ndarray | None = None) -> sp.csr_matrix:
+    """Sparse symmetric (p, p) S (or S * G with track positions (K+1, p, 2))."""
+    xy = np.asarray(xy, np.float64)
+    n = len(xy)
+    i, j, s2 = spatial_edges(xy, k)
+    w = spatial_weights(xy, i, j, s2)
+    if track_positions is not None:
+        w = w * temporal_weights(track_positions, i, j)
+    keep = w > EDGE_MIN
+    W = sp.coo_matrix((w[keep], (i[keep], j[keep])), shape=(n, n))
+    return (W + W.T).tocsr()
+
+
+# ------------------------------------------------------------------ the eigenproblem
+@dataclass
+class Embedding:
+    """Embedded coordinates of the query and database keypoints.
+
+    zq, zd:       (p, dim), (q, dim) coordinates (rows of nodes not in the graph are NaN)
+    comp_q/_d:    connected component of each node (-1: isolated, not embedded)
+    eigenvalues:  per component, the generalised eigenvalues kept (lambda of L z = lambda D z)
+    """
+    zq: np.ndarray
+    zd: np.ndarray
+    comp_q: np.ndarray
+    comp_d: np.ndarray
+    eigenvalues: list
+
+
+def _solve_component(W: sp.csr_matrix, dim: int, tol: float, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Bottom ``dim`` non-trivial generalised eigenpairs (lambda, z) of (D - W, D), one component.
+
+    Symmetric form: M = D^-1/2 W D^-1/2, mu = 1 - lambda, z = D^-1/2 y. The trivial solution
+    (y0 = D^1/2 1 / |.|, mu = 1) is deflated explicitly, M' = M - y0 y0^T, so every returned z
+    satisfies z^T D 1 = 0 and Z^T D Z = I to rounding. ``tol`` is ARPACK's relative residual
+    tolerance (|M' y - mu y| <= tol |mu|; the operator is float32 for tol >= 1e-4); tol <= 0 or a
+    component of at most DENSE_SOLVER_MAX nodes is solved exactly by LAPACK.
+    """
+    n = W.shape[0]
+    deg = np.asarray(W.sum(axis=1)).ravel()
+    dinv = 1.0 / np.sqrt(deg)
+    M = (sp.diags(dinv) @ W @ sp.diags(dinv)).tocsr()
+    y0 = np.sqrt(deg) / np.linalg.norm(np.sqrt(deg))
+    k = min(dim, n - 1)
+    if n <= DENSE_SOLVER_MAX or tol <= 0:
+        Md = M.toarray() - np.outer(y0, y0)
+        mu, y = scipy.linalg.eigh(Md, subset_by_index=[n - k, n - 1])
+    else:
+        dt = np.float32 if tol >= 1e-4 else np.float64
+        Mt, y0t = M.astype(dt), y0.astype(dt)
+        op = LinearOperator((n, n), matvec=lambda x: Mt @ x - y0t * (y0t @ x), dtype=dt)
+        v0 = np.random.default_rng(seed).standard_normal(n).astype(dt)
+        ncv = min(n - 1, k + 20)
+        try:
+            mu, y = eigsh(op, k=k, which="LA", v0=v0, tol=tol, ncv=ncv, maxiter=50 * n)
+        except ArpackNoConvergence as exc:
+            log.warning("ARPACK: %d of %d eigenvectors converged; using those", len(exc.eigenvalues), k)
+            mu, y = exc.eigenvalues, exc.eigenvectors
+        # re-orthonormalise and Rayleigh-Ritz in float64 (float32 Ritz vectors are orthonormal
+        # to ~1e-6 only): the constraints then hold to rounding
+        y = y.astype(np.float64)
+        y -= np.outer(y0, y0 @ y)
+        y, _ = np.linalg.qr(y)
+        T = y.T @ (M @ y)
+        mu, U = np.linalg.eigh((T + T.T) / 2)
+        y = y @ U
+    order = np.argsort(-mu)
+    mu, y = mu[order], y[:, order]
+    if k == n - 1:
+        # a component no larger than dim + 1 keeps all its modes: drop the oscillating ones
+        # (lambda >= 1), which push neighbours apart
+        keep = mu > 0.0
+        mu, y = mu[keep], y[:, keep]
+    return 1.0 - mu, y * dinv[:, None]
+
+
+def joint_embedding(W_qd: sp.spmatrix, W_qq: sp.spmatrix | None = None, dim: int = 60,
+                    tol: float = EIG_TOL, seed: int = 0) -> Embedding:
+    """Solve L z = lambda D z on the graph [[W_qq, W_qd], [W_qd^T, 0]] (see module docstring)."""
+    W_qd = sp.csr_matrix(W_qd, dtype=np.float64)
+    p, q = W_qd.shape
+    W_qq = sp.csr_matrix((p, p)) if W_qq is None else sp.csr_matrix(W_qq, dtype=np.float64)
+    W = sp.bmat([[W_qq, W_qd], [W_qd.T, sp.csr_matrix((q, q))]], format="csr")
+    deg = np.asarray(W.sum(axis=1)).ravel()
+    live = np.flatnonzero(deg > 0)
+    comp = np.full(p + q, -1, np.int64)
+    Z = np.full((p + q, dim), np.nan)
+    eigenvalues = []
+    if live.size:
+        Wl = W[live][:, live]
+        ncomp, labels = connected_components(Wl, directed=False)
+        sizes = np.bincount(labels, minlength=ncomp)
+        for c in np.argsort(-sizes):
+            nodes = np.flatnonzero(labels == c)
+            if len(nodes) < 2:
+                continue
+            lam, z = _solve_component(Wl[nodes][:, nodes], dim, tol, seed)
+            idx = live[nodes]
+            comp[idx] = c
+            Z[idx] = 0.0
+            Z[idx, :z.shape[1]] = z
+            eigenvalues.append(lam)
+    return Embedding(Z[:p], Z[p:], comp[:p], comp[p:], eigenvalues)

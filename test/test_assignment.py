@@ -1,0 +1,60 @@
+"""Hungarian assignment on candidates + ratio test."""
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from egoreg_ros.assignment import assign, embedding_distances, hungarian, ratio_filter
+
+
+def test_hungarian_is_one_to_one_and_optimal_when_all_pairs_are_candidates():
+    rng = np.random.default_rng(0)
+    for p, q in ((12, 12), (9, 15), (15, 9)):
+        C = rng.random((p, q))
+        pairs = hungarian(C, k=q)
+        assert len(np.unique(pairs[:, 0])) == len(pairs) == len(np.unique(pairs[:, 1]))
+        assert len(pairs) == min(p, q)
+        r, c = linear_sum_assignment(C)
+        np.testing.assert_allclose(C[pairs[:, 0], pairs[:, 1]].sum(), C[r, c].sum())
+
+
+def test_hungarian_on_few_candidates_stays_one_to_one():
+    rng = np.random.default_rng(1)
+    C = rng.random((200, 150))
+    pairs = hungarian(C, k=3)
+    assert len(np.unique(pairs[:, 0])) == len(pairs) == len(np.unique(pairs[:, 1]))
+    # every assigned pair is among its row's 3 cheapest
+    ranks = np.argsort(np.argsort(C, axis=1), axis=1)
+    assert (ranks[pairs[:, 0], pairs[:, 1]] < 3).all()
+    # a conflict is resolved globally: two rows wanting column 0
+    C2 = np.array([[0.1, 0.2, 9.0], [0.15, 9.0, 0.5]])
+    np.testing.assert_array_equal(hungarian(C2, k=3), [[0, 1], [1, 0]])
+
+
+def test_infinite_costs_are_never_assigned():
+    C = np.array([[np.inf, 1.0], [np.inf, np.inf]])
+    np.testing.assert_array_equal(hungarian(C, k=2), [[0, 1]])
+
+
+def test_ratio_filter_by_hand():
+    C = np.array([[1.0, 2.0, 3.0],     # 1 < 0.8 * 2: kept
+                  [1.0, 1.1, 5.0],     # 1 > 0.8 * 1.1: dropped
+                  [4.0, 0.5, 3.0]])    # assigned to a non-nearest column: dropped
+    pairs = np.array([[0, 0], [1, 1], [2, 2]])
+    np.testing.assert_array_equal(ratio_filter(C, pairs, 0.8), [[0, 0]])
+    np.testing.assert_array_equal(ratio_filter(C, np.array([[1, 0]]), 0.8), np.zeros((0, 2)))
+
+
+def test_assign_equals_hungarian_then_ratio_filter():
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        C = rng.random((80, 60)) ** 3
+        np.testing.assert_array_equal(assign(C, 0.8, 6), ratio_filter(C, hungarian(C, 6), 0.8))
+
+
+def test_embedding_distances_blocks_components():
+    zq = np.array([[0.0, 0.0], [1.0, 0.0], [np.nan, np.nan]])
+    zd = np.array([[0.0, 1.0], [3.0, 4.0]])
+    D = embedding_distances(zq, zd, np.array([0, 1, -1]), np.array([0, 0]))
+    np.testing.assert_allclose(D[0], [1.0, 5.0])
+    assert np.isinf(D[1]).all() and np.isinf(D[2]).all()

@@ -1,0 +1,155 @@
+"""The paper's matchers (torki, eq4, sp, sp_temp) on synthetic pairs with exact ground truth."""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from _embedding_scene import correct_matches, night, pan_sequence, random_homography, scene_image, warped_night_pair
+from egoreg_ros.features.base import Features, l2_normalize
+from egoreg_ros.features.sift import SiftExtractor
+from egoreg_ros.matchers import DbImage, QueryFrame, SequenceRequiredError, get_matcher
+from egoreg_ros.window import Tracks
+
+EXTRACTOR = SiftExtractor(max_keypoints=600)
+
+
+def _oracle(kp1, kp2, H, tol=3.0) -> int:
+    p = cv2.perspectiveTransform(np.asarray(kp1, np.float64).reshape(1, -1, 2), H)[0]
+    return int((cKDTree(kp2).query(p)[0] < tol).sum())
+
+
+@pytest.fixture(scope="module")
+def night_pair():
+    a, b, H = warped_night_pair(0)
+    fa, fb = EXTRACTOR.extract(a), EXTRACTOR.extract(b)
+    return a, b, H, fa, fb
+
+
+def _score(method, a, b, H, fa, fb, **conf):
+    m = get_matcher(method, **conf)
+    pairs = m.match(QueryFrame(a, fa), DbImage("b", fb, np.arange(len(fb)), image=b))
+    ok = correct_matches(fa.keypoints[pairs[:, 0]], fb.keypoints[pairs[:, 1]], H)
+    return pairs, int(ok.sum()), _oracle(fa.keypoints, fb.keypoints, H)
+
+
+# Measured on this pair (600 SIFT keypoints, homography + gamma 1.5, gain 0.45, noise): of the
+# ~390 correspondences that have a keypoint within 3 px in both images, torki and eq4 recover
+# 81-86% at 86% precision, sp 62-66% at 87-91% (fewer, more precise matches: the spatial term
+# ties neighbouring query keypoints together), sift 90% at 97%. Bars are set below those with
+# margin for platform differences.
+@pytest.mark.parametrize("method, recall, precision", [("torki", 0.7, 0.75), ("eq4", 0.7, 0.75), ("sp", 0.5, 0.75)])
+def test_embedding_matchers_recover_correspondences_across_illumination_change(night_pair, method, recall, precision):
+    a, b, H, fa, fb = night_pair
+    pairs, correct, oracle = _score(method, a, b, H, fa, fb)
+    assert oracle > 300
+    assert correct >= recall * oracle
+    assert correct >= precision * len(pairs)
+    # one-to-one
+    assert len(np.unique(pairs[:, 0])) == len(pairs) == len(np.unique(pairs[:, 1]))
+
+
+def test_real_image_pair(shared_data):
+    """A real facade warped + darkened. Measured: torki 46% of the oracle at 66% precision,
+    eq4 49% / 66%, sp 39% / 77% (sift 55% / 78%): repeated windows make this harder."""
+    img = cv2.imread(str(shared_data / "registration" / "castle-P30" / "images" / "0000.jpg"), cv2.IMREAD_GRAYSCALE)
+    a = cv2.resize(img, (640, 427), interpolation=cv2.INTER_AREA)
+    H = random_homography(3, (640, 427))
+    b = night(cv2.warpPerspective(a, H, (640, 427), borderMode=cv2.BORDER_REFLECT), 3)
+    fa, fb = EXTRACTOR.extract(a), EXTRACTOR.extract(b)
+    for method, recall, precision in (("torki", 0.35, 0.55), ("eq4", 0.35, 0.55), ("sp", 0.3, 0.65)):
+        pairs, correct, oracle = _score(method, a, b, H, fa, fb)
+        assert correct >= recall * oracle and correct >= precision * len(pairs), method
+
+
+def test_stored_db_context_gives_the_same_matches(night_pair):
+    a, b, H, fa, fb = night_pair
+    m = get_matcher("eq4")
+    stored = DbImage("b", fb, np.arange(len(fb)), extras=m.db_extras(b, fb))
+    assert stored.extras[m.context_key].shape == (len(fb), 136)
+    from_image = DbImage("b", fb, np.arange(len(fb)), image=b)
+    np.testing.assert_array_equal(m.match(QueryFrame(a, fa), stored), m.match(QueryFrame(a, fa), from_image))
+    with pytest.raises(ValueError, match="context"):
+        m.match(QueryFrame(a, fa), DbImage("b", fb, np.arange(len(fb))))
+    assert get_matcher("torki").db_extras(b, fb) == {}
+
+
+def test_db_side_restricted_to_keypoints_with_3d_points(night_pair):
+    a, b, H, fa, fb = night_pair
+    ids = np.where(np.arange(len(fb)) % 2 == 0, np.arange(len(fb)), -1)
+    pairs = get_matcher("eq4").match(QueryFrame(a, fa), DbImage("b", fb, ids, image=b))
+    assert len(pairs) > 50 and (ids[pairs[:, 1]] >= 0).all()
+
+
+def test_feature_agnostic_with_learned_like_descriptors(night_pair):
+    """A stand-in for XFeat: 64-d descriptors (a fixed random projection of the SIFT ones) and
+    no per-keypoint scale (a constant nominal one, as the XFeat extractor sets)."""
+    a, b, H, fa, fb = night_pair
+    A = np.random.default_rng(0).standard_normal((128, 64)).astype(np.float32)
+
+    def learned(f):
+        return Features(f.keypoints, np.full(len(f), 2.0, np.float32), np.zeros(len(f), np.float32),
+                        l2_normalize(f.descriptors @ A), f.scores, f.image_size, "xfeat")
+    m = get_matcher("eq4", features="xfeat")
+    assert m.feature_kind == "xfeat"
+    ga, gb = learned(fa), learned(fb)
+    pairs = m.match(QueryFrame(a, ga), DbImage("b", gb, np.arange(len(gb)), image=b))
+    ok = correct_matches(ga.keypoints[pairs[:, 0]], gb.keypoints[pairs[:, 1]], H)
+    assert ok.sum() >= 0.5 * _oracle(fa.keypoints, fb.keypoints, H)
+    with pytest.raises(ValueError):
+        get_matcher("eq4", features="orb")
+
+
+def _sequence_case(K=4, step=(3, 2)):
+    """Newest frame of a panning sequence (query, with exact tracks) and a warped night copy."""
+    frames, offsets = pan_sequence(scene_image(5, (700, 520)), K + 1, step)
+    cur = frames[-1]
+    f = EXTRACTOR.extract(cur)
+    positions = np.stack([f.keypoints + (offsets[-1] - offsets[-1 - p]) for p in range(K + 1)]).astype(np.float32)
+    H = random_homography(11, cur.shape[::-1])
+    db = night(cv2.warpPerspective(cur, H, cur.shape[::-1], borderMode=cv2.BORDER_REFLECT), 11)
+    return cur, f, positions, db, H, frames
+
+
+def test_sp_temp_needs_a_sequence_and_discards_untracked_keypoints():
+    cur, f, positions, db_img, H, _ = _sequence_case()
+    fd = EXTRACTOR.extract(db_img)
+    m = get_matcher("sp_temp")
+    db = DbImage("db", fd, np.arange(len(fd)), image=db_img)
+    with pytest.raises(SequenceRequiredError):
+        m.match(QueryFrame(cur, f), db)
+    with pytest.raises(SequenceRequiredError):
+        m.match(QueryFrame(cur, f, tracks=Tracks(positions[:1], np.ones(len(f), bool))), db)
+    valid = np.ones(len(f), bool)
+    valid[::3] = False                                           # a third not tracked through
+    pos = positions.copy()
+    pos[2:, ~valid] = np.nan
+    pairs = m.match(QueryFrame(cur, f, tracks=Tracks(pos, valid)), db)
+    assert len(pairs) > 50 and valid[pairs[:, 0]].all()
+    ok = correct_matches(f.keypoints[pairs[:, 0]], fd.keypoints[pairs[:, 1]], H)
+    assert ok.mean() > 0.75
+    assert m.last_window == (4, int(valid.sum()))
+
+
+def test_sp_temp_shortens_the_window_when_tracks_are_lost():
+    cur, f, positions, db_img, H, _ = _sequence_case()
+    fd = EXTRACTOR.extract(db_img)
+    pos = positions.copy()
+    pos[2:, 40:] = np.nan                                        # only 40 survive past frame T-1
+    valid = np.zeros(len(f), bool)
+    valid[:40] = True
+    m = get_matcher("sp_temp", min_tracked=64)
+    pairs = m.match(QueryFrame(cur, f, tracks=Tracks(pos, valid)), DbImage("db", fd, np.arange(len(fd)), image=db_img))
+    assert m.last_window == (1, len(f))
+    assert len(pairs) > 50
+
+
+def test_sp_temp_with_klt_tracks_from_the_cli_helper():
+    from egoreg_ros.cli.match import klt_tracks
+    cur, f, positions, db_img, H, frames = _sequence_case()
+    tracks = klt_tracks(cur, frames[-2::-1], f.keypoints)
+    ok = tracks.valid
+    assert ok.mean() > 0.8
+    err = np.linalg.norm(tracks.positions[:, ok] - positions[:, ok], axis=2)
+    assert np.median(err) < 0.2
