@@ -16,15 +16,18 @@ through non-candidate pairs.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import min_weight_full_bipartite_matching
 
 
 def embedding_distances(zq: np.ndarray, zd: np.ndarray, comp_q: np.ndarray, comp_d: np.ndarray) -> np.ndarray:
-    """(p, q) Euclidean distances in the embedding; +inf across components or for isolated nodes."""
-    zq = np.nan_to_num(np.asarray(zq, np.float32))
-    zd = np.nan_to_num(np.asarray(zd, np.float32))
+    """(p, q) float64 Euclidean distances in the embedding; +inf across components or for
+    isolated nodes."""
+    zq = np.nan_to_num(np.asarray(zq, np.float64))
+    zd = np.nan_to_num(np.asarray(zd, np.float64))
     d2 = np.einsum("ij,ij->i", zq, zq)[:, None] + np.einsum("ij,ij->i", zd, zd)[None, :] - 2.0 * (zq @ zd.T)
     dist = np.sqrt(np.maximum(d2, 0.0, out=d2), out=d2)
     comp_q, comp_d = np.asarray(comp_q), np.asarray(comp_d)
@@ -34,30 +37,43 @@ def embedding_distances(zq: np.ndarray, zd: np.ndarray, comp_q: np.ndarray, comp
     return dist
 
 
-def candidates(cost: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """Each row's k lowest-cost columns, sorted by cost: (p, k) columns and (p, k) costs."""
-    k = min(k, cost.shape[1])
-    cols = np.argpartition(cost, k - 1, axis=1)[:, :k] if k < cost.shape[1] else \
-        np.tile(np.arange(cost.shape[1]), (cost.shape[0], 1))
+@dataclass
+class Candidates:
+    """Each row's k cheapest columns as coordinate lists, and per row the cheapest column and
+    the two smallest costs."""
+    rows: np.ndarray
+    cols: np.ndarray
+    costs: np.ndarray
+    nearest: np.ndarray     # (p,) column of the row's smallest cost
+    best: np.ndarray        # (p,) smallest cost
+    second: np.ndarray      # (p,) second smallest cost (inf with a single column)
+
+
+def candidates(cost: np.ndarray, k: int) -> Candidates:
+    cost = np.asarray(cost, np.float64)
+    p, q = cost.shape
+    k = min(k, q)
+    cols = np.argpartition(cost, k - 1, axis=1)[:, :k] if k < q else np.tile(np.arange(q), (p, 1))
     vals = np.take_along_axis(cost, cols, axis=1)
-    order = np.argsort(vals, axis=1, kind="stable")
-    return np.take_along_axis(cols, order, axis=1), np.take_along_axis(vals, order, axis=1)
+    order = np.argsort(vals, axis=1)[:, :2]
+    best = np.take_along_axis(vals, order[:, :1], axis=1)[:, 0]
+    second = np.take_along_axis(vals, order[:, 1:2], axis=1)[:, 0] if k > 1 else np.full(p, np.inf)
+    nearest = np.take_along_axis(cols, order[:, :1], axis=1)[:, 0]
+    r = np.repeat(np.arange(p), k)
+    c, v = cols.ravel(), vals.ravel()
+    ok = np.isfinite(v)
+    return Candidates(r[ok], c[ok], v[ok], nearest, best, second)
 
 
-def hungarian_on_candidates(cols: np.ndarray, vals: np.ndarray, q: int) -> np.ndarray:
+def hungarian_on_candidates(rows: np.ndarray, cols: np.ndarray, costs: np.ndarray, p: int, q: int) -> np.ndarray:
     """Min-cost one-to-one (row, col) pairs over the candidate pairs (see module docstring)."""
-    p, k = cols.shape
-    rows = np.repeat(np.arange(p), k)
-    c_idx, c = cols.ravel(), vals.ravel().astype(np.float64)
-    ok = np.isfinite(c)
-    rows, c_idx, c = rows[ok], c_idx[ok], c[ok]
-    if c.size == 0:
+    if costs.size == 0:
         return np.zeros((0, 2), np.int64)
     # LAPJVsp treats stored zeros as missing edges: shift all costs to be positive
-    c = c - c.min() + 1.0
+    c = costs - costs.min() + 1.0
     unassigned = 2.0 * c.max() + 1.0
     B = sp.csr_matrix((np.concatenate([c, np.full(p, unassigned)]),
-                       (np.concatenate([rows, np.arange(p)]), np.concatenate([c_idx, q + np.arange(p)]))),
+                       (np.concatenate([rows, np.arange(p)]), np.concatenate([cols, q + np.arange(p)]))),
                       shape=(p, q + p))
     r, cc = min_weight_full_bipartite_matching(B)
     real = cc < q
@@ -73,8 +89,8 @@ def hungarian(cost: np.ndarray, k: int = 8) -> np.ndarray:
     cost = np.asarray(cost)
     if cost.size == 0:
         return np.zeros((0, 2), np.int64)
-    cols, vals = candidates(cost, k)
-    return hungarian_on_candidates(cols, vals, cost.shape[1])
+    cand = candidates(cost, k)
+    return hungarian_on_candidates(cand.rows, cand.cols, cand.costs, *cost.shape)
 
 
 def ratio_filter(cost: np.ndarray, pairs: np.ndarray, ratio: float = 0.8) -> np.ndarray:
@@ -96,18 +112,17 @@ def assign(cost: np.ndarray, ratio: float = 0.8, k: int = 8) -> np.ndarray:
     Same result as ``ratio_filter(cost, hungarian(cost, k), ratio)``, with the ratio test read
     off the candidate lists: a pair can only pass when its column is the row's nearest (else
     the ratio to that nearest one is >= 1), and then the closest other column is the row's
-    second candidate.
+    second.
     """
     cost = np.asarray(cost)
     p, q = cost.shape
     if p == 0 or q == 0:
         return np.zeros((0, 2), np.int64)
-    cols, vals = candidates(cost, k)
-    pairs = hungarian_on_candidates(cols, vals, q)
+    cand = candidates(cost, k)
+    pairs = hungarian_on_candidates(cand.rows, cand.cols, cand.costs, p, q)
     if len(pairs) == 0:
         return pairs
     i, j = pairs[:, 0], pairs[:, 1]
     d = cost[i, j]
-    second = vals[i, 1] if vals.shape[1] > 1 else np.full(len(i), np.inf)
-    keep = (cols[i, 0] == j) & np.isfinite(d) & (d < ratio * second)
+    keep = (cand.nearest[i] == j) & np.isfinite(d) & (d < ratio * cand.second[i])
     return pairs[keep]

@@ -85,14 +85,19 @@ def nn_bandwidth(a: np.ndarray, b: np.ndarray, max_rows: int = 256) -> float:
     return s2 if s2 > 0 else 1.0
 
 
-def knn_union(cost: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """Row/col indices of the union of each row's and each column's k lowest-cost entries."""
+def knn_union(cost: np.ndarray, k: int, cost_t: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Row/col indices of the union of each row's and each column's k lowest-cost entries.
+
+    ``cost_t``, the transpose as a C-contiguous array, saves selecting along columns (several
+    times slower in numpy than along rows).
+    """
     p, q = cost.shape
     kr, kc = min(k, q), min(k, p)
     if kr == 0 or kc == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    cost_t = np.ascontiguousarray(cost.T) if cost_t is None else cost_t
     cols = np.argpartition(cost, kr - 1, axis=1)[:, :kr]
-    rows = np.argpartition(cost.T, kc - 1, axis=1)[:, :kc]
+    rows = np.argpartition(cost_t, kc - 1, axis=1)[:, :kc]
     r = np.concatenate([np.repeat(np.arange(p), kr), rows.ravel()])
     c = np.concatenate([cols.ravel(), np.repeat(np.arange(q), kc)])
     key = np.unique(r.astype(np.int64) * q + c)
@@ -117,8 +122,11 @@ def cross_affinity(desc_q: np.ndarray, desc_db: np.ndarray, k: int,
         sc = np.float32(1.0 / np.sqrt(nn_bandwidth(ctx_q, ctx_db)))
         u.append(np.asarray(ctx_q, np.float32) * sc)
         v.append(np.asarray(ctx_db, np.float32) * sc)
-    expo = squared_distances(np.hstack(u), np.hstack(v)).astype(np.float64)
-    r, c = knn_union(expo, k)
+    u, v = np.hstack(u), np.hstack(v)
+    # float64 copies: numpy's selection is several times faster on them than on float32
+    expo = squared_distances(u, v).astype(np.float64)
+    expo_t = squared_distances(v, u).astype(np.float64)
+    r, c = knn_union(expo, k, expo_t)
     w = np.exp(-expo[r, c])
     keep = w > EDGE_MIN
     return sp.csr_matrix((w[keep], (r[keep], c[keep])), shape=(p, q))
@@ -203,7 +211,8 @@ def _solve_component(W: sp.csr_matrix, dim: int, tol: float, seed: int = 0) -> t
     n = W.shape[0]
     deg = np.asarray(W.sum(axis=1)).ravel()
     dinv = 1.0 / np.sqrt(deg)
-    M = (sp.diags(dinv) @ W @ sp.diags(dinv)).tocsr()
+    M = sp.csr_matrix(W, copy=True)
+    M.data *= dinv[np.repeat(np.arange(n), np.diff(M.indptr))] * dinv[M.indices]
     y0 = np.sqrt(deg) / np.linalg.norm(np.sqrt(deg))
     k = min(dim, n - 1)
     if n <= DENSE_SOLVER_MAX or tol <= 0:
@@ -220,11 +229,11 @@ def _solve_component(W: sp.csr_matrix, dim: int, tol: float, seed: int = 0) -> t
         except ArpackNoConvergence as exc:
             log.warning("ARPACK: %d of %d eigenvectors converged; using those", len(exc.eigenvalues), k)
             mu, y = exc.eigenvalues, exc.eigenvectors
-        # re-orthonormalise and Rayleigh-Ritz in float64 (float32 Ritz vectors are orthonormal
-        # to ~1e-6 only): the constraints then hold to rounding
+        # re-orthonormalise (Cholesky QR) and Rayleigh-Ritz in float64 (float32 Ritz vectors are
+        # orthonormal to ~1e-6 only): the constraints then hold to rounding
         y = y.astype(np.float64)
         y -= np.outer(y0, y0 @ y)
-        y, _ = np.linalg.qr(y)
+        y = scipy.linalg.solve_triangular(np.linalg.cholesky(y.T @ y), y.T, lower=True).T
         T = y.T @ (M @ y)
         mu, U = np.linalg.eigh((T + T.T) / 2)
         y = y @ U
@@ -251,14 +260,14 @@ def joint_embedding(W_qd: sp.spmatrix, W_qq: sp.spmatrix | None = None, dim: int
     Z = np.full((p + q, dim), np.nan)
     eigenvalues = []
     if live.size:
-        Wl = W[live][:, live]
+        Wl = W if live.size == p + q else W[live][:, live]
         ncomp, labels = connected_components(Wl, directed=False)
         sizes = np.bincount(labels, minlength=ncomp)
         for c in np.argsort(-sizes):
             nodes = np.flatnonzero(labels == c)
             if len(nodes) < 2:
                 continue
-            lam, z = _solve_component(Wl[nodes][:, nodes], dim, tol, seed)
+            lam, z = _solve_component(Wl if ncomp == 1 else Wl[nodes][:, nodes], dim, tol, seed)
             idx = live[nodes]
             comp[idx] = c
             Z[idx] = 0.0

@@ -17,6 +17,7 @@ variants build their graph on the strongest ``--graph-keypoints`` of each side.
 """
 from __future__ import annotations
 
+import argparse
 import json
 import logging
 import time
@@ -36,7 +37,8 @@ EMBEDDING = ("torki", "eq4", "sp", "sp_temp")
 
 def register(bsub) -> None:
     p = bsub.add_parser("match", help="matching benchmark (WxBS pairs, video day/night)",
-                        description=__doc__.split("\n\n", 1)[1])
+                        description=__doc__.split("\n\n", 1)[1],
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--pairs", metavar="DIR", help="folder of WxBS-format pairs")
     p.add_argument("--video", metavar="DIR", help="sequence folder with images/, images_night/, cameras.csv")
     p.add_argument("--methods", default=",".join(METHODS), help="comma-separated (default: all)")
