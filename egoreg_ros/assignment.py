@@ -24,10 +24,10 @@ from scipy.sparse.csgraph import min_weight_full_bipartite_matching
 
 
 def embedding_distances(zq: np.ndarray, zd: np.ndarray, comp_q: np.ndarray, comp_d: np.ndarray) -> np.ndarray:
-    """(p, q) float64 Euclidean distances in the embedding; +inf across components or for
+    """(p, q) float32 Euclidean distances in the embedding; +inf across components or for
     isolated nodes."""
-    zq = np.nan_to_num(np.asarray(zq, np.float64))
-    zd = np.nan_to_num(np.asarray(zd, np.float64))
+    zq = np.nan_to_num(np.asarray(zq, np.float32))
+    zd = np.nan_to_num(np.asarray(zd, np.float32))
     d2 = np.einsum("ij,ij->i", zq, zq)[:, None] + np.einsum("ij,ij->i", zd, zd)[None, :] - 2.0 * (zq @ zd.T)
     dist = np.sqrt(np.maximum(d2, 0.0, out=d2), out=d2)
     comp_q, comp_d = np.asarray(comp_q), np.asarray(comp_d)
@@ -50,7 +50,7 @@ class Candidates:
 
 
 def candidates(cost: np.ndarray, k: int) -> Candidates:
-    cost = np.asarray(cost, np.float64)
+    cost = np.asarray(cost)
     p, q = cost.shape
     k = min(k, q)
     cols = np.argpartition(cost, k - 1, axis=1)[:, :k] if k < q else np.tile(np.arange(q), (p, 1))
@@ -60,7 +60,7 @@ def candidates(cost: np.ndarray, k: int) -> Candidates:
     second = np.take_along_axis(vals, order[:, 1:2], axis=1)[:, 0] if k > 1 else np.full(p, np.inf)
     nearest = np.take_along_axis(cols, order[:, :1], axis=1)[:, 0]
     r = np.repeat(np.arange(p), k)
-    c, v = cols.ravel(), vals.ravel()
+    c, v = cols.ravel(), vals.ravel().astype(np.float64)
     ok = np.isfinite(v)
     return Candidates(r[ok], c[ok], v[ok], nearest, best, second)
 

@@ -123,11 +123,9 @@ def cross_affinity(desc_q: np.ndarray, desc_db: np.ndarray, k: int,
         u.append(np.asarray(ctx_q, np.float32) * sc)
         v.append(np.asarray(ctx_db, np.float32) * sc)
     u, v = np.hstack(u), np.hstack(v)
-    # float64 copies: numpy's selection is several times faster on them than on float32
-    expo = squared_distances(u, v).astype(np.float64)
-    expo_t = squared_distances(v, u).astype(np.float64)
-    r, c = knn_union(expo, k, expo_t)
-    w = np.exp(-expo[r, c])
+    expo = squared_distances(u, v)
+    r, c = knn_union(expo, k, squared_distances(v, u))
+    w = np.exp(-expo[r, c].astype(np.float64))
     keep = w > EDGE_MIN
     return sp.csr_matrix((w[keep], (r[keep], c[keep])), shape=(p, q))
 

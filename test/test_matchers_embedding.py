@@ -64,12 +64,17 @@ def test_real_image_pair(shared_data):
 
 
 def test_stored_db_context_gives_the_same_matches(night_pair):
+    """Stored (float16) database contexts give the matches of contexts computed on the fly."""
     a, b, H, fa, fb = night_pair
     m = get_matcher("eq4")
     stored = DbImage("b", fb, np.arange(len(fb)), extras=m.db_extras(b, fb))
-    assert stored.extras[m.context_key].shape == (len(fb), 136)
+    ctx = stored.extras[m.context_key]
+    assert ctx.shape == (len(fb), 136) and ctx.dtype == np.float16
     from_image = DbImage("b", fb, np.arange(len(fb)), image=b)
-    np.testing.assert_array_equal(m.match(QueryFrame(a, fa), stored), m.match(QueryFrame(a, fa), from_image))
+    s1 = set(map(tuple, m.match(QueryFrame(a, fa), stored)))
+    s2 = set(map(tuple, m.match(QueryFrame(a, fa), from_image)))
+    np.testing.assert_allclose(from_image.extras[m.context_key], ctx, rtol=2e-3, atol=2e-3)
+    assert len(s1 & s2) >= 0.95 * max(len(s1), len(s2))
     with pytest.raises(ValueError, match="context"):
         m.match(QueryFrame(a, fa), DbImage("b", fb, np.arange(len(fb))))
     assert get_matcher("torki").db_extras(b, fb) == {}

@@ -31,8 +31,9 @@ from ..pair_scoring import (PairScore, fundamental_8point, fundamental_from_came
 
 log = logging.getLogger(__name__)
 
-METHODS = ("sift", "torki", "eq4", "sp", "sp_temp")
-EMBEDDING = ("torki", "eq4", "sp", "sp_temp")
+from ..matchers.embedding import METHODS as EMBEDDING
+
+METHODS = ("sift",) + EMBEDDING
 
 
 def register(bsub) -> None:
@@ -49,12 +50,15 @@ def register(bsub) -> None:
     p.add_argument("--offset", type=int, default=2, help="--video: database frame = T + offset (default 2)")
     p.add_argument("--step", type=int, default=5, help="--video: every step-th frame is a query (default 5)")
     p.add_argument("--ratio", type=float, default=0.8)
+    p.add_argument("--eig-tol", type=float, default=None,
+                   help="ARPACK tolerance of the embedding variants (0: exact dense LAPACK; "
+                        "default: the matcher's)")
     p.add_argument("--out", help="write the tables (markdown) here")
     p.add_argument("--json", help="write per-pair results (JSON) here")
     p.set_defaults(func=run)
 
 
-def _matchers(methods, graph_keypoints, window_length, ratio):
+def _matchers(methods, graph_keypoints, window_length, ratio, eig_tol=None):
     from ..matchers import get_matcher
     out = {}
     for m in methods:
@@ -62,6 +66,8 @@ def _matchers(methods, graph_keypoints, window_length, ratio):
         if m in EMBEDDING:
             conf.update(max_query_keypoints=graph_keypoints, max_db_keypoints=graph_keypoints,
                         window_length=window_length)
+            if eig_tol is not None:
+                conf["eig_tol"] = eig_tol
         out[m] = get_matcher(m, **conf)
     return out
 
@@ -70,9 +76,9 @@ def _pixel_matches(pairs, fq, fd) -> np.ndarray:
     return np.hstack([fq.keypoints[pairs[:, 0]], fd.keypoints[pairs[:, 1]]]).astype(np.float64)
 
 
-def run_pairs(root, methods, extractor, graph_keypoints, ratio) -> list[dict]:
+def run_pairs(root, methods, extractor, graph_keypoints, ratio, eig_tol=None) -> list[dict]:
     from ..matchers import DbImage, QueryFrame
-    matchers = _matchers(methods, graph_keypoints, 0, ratio)
+    matchers = _matchers(methods, graph_keypoints, 0, ratio, eig_tol)
     rows = []
     for d in list_pairs(root):
         pr = load_pair(d)
@@ -99,7 +105,8 @@ def run_pairs(root, methods, extractor, graph_keypoints, ratio) -> list[dict]:
     return rows
 
 
-def run_video(root, methods, extractor, graph_keypoints, window_length, offset, step, ratio) -> list[dict]:
+def run_video(root, methods, extractor, graph_keypoints, window_length, offset, step, ratio,
+              eig_tol=None) -> list[dict]:
     from ..cameras import read_cameras_csv
     from ..cli.match import klt_tracks
     from ..matchers import DbImage, QueryFrame
@@ -109,7 +116,7 @@ def run_video(root, methods, extractor, graph_keypoints, window_length, offset, 
     for sub in ("images", "images_night"):
         if not (root / sub).is_dir():
             raise InputError(f"{root}: no {sub}/ folder")
-    matchers = _matchers(methods, graph_keypoints, window_length, ratio)
+    matchers = _matchers(methods, graph_keypoints, window_length, ratio, eig_tol)
     rows = []
     db_cache: dict[str, tuple] = {}
     for cond, sub in (("day", "images"), ("night", "images_night")):
@@ -213,12 +220,12 @@ def run(args) -> int:
     legend = ("cells: matches / inliers / inlier ratio (+ F: F recovered); summary rows: mean "
               "matches / mean inliers / ratio of the means / F successes")
     if args.pairs:
-        rows = run_pairs(args.pairs, methods, extractor, args.graph_keypoints, args.ratio)
+        rows = run_pairs(args.pairs, methods, extractor, args.graph_keypoints, args.ratio, args.eig_tol)
         results["pairs"] = rows
         report += [f"### WxBS pairs ({args.pairs})", "", legend, "", pairs_table(rows, methods), ""]
     if args.video:
         rows = run_video(args.video, methods, extractor, args.graph_keypoints, args.window_length,
-                         args.offset, args.step, args.ratio)
+                         args.offset, args.step, args.ratio, args.eig_tol)
         results["video"] = rows
         report += [f"### Video day/night ({args.video}, db = T+{args.offset}, K = {args.window_length})",
                    "", legend, "", video_table(rows, methods), ""]

@@ -92,10 +92,9 @@ def match_pair(image1: np.ndarray, image2: np.ndarray, method: str, cfg: Localiz
     """(M, 4) float64 matches x1 y1 x2 y2 of the two grey images with ``method``."""
     from ..features import get_extractor
     from ..matchers import DbImage, QueryFrame, get_matcher
-    conf = {"ratio": cfg.ratio}
-    if method in ("torki", "eq4", "sp", "sp_temp"):
-        conf.update(features=cfg.feature_kind, embedding_dim=cfg.embedding_dim,
-                    context_roi_scale=cfg.context_roi_scale, window_length=cfg.window_length)
+    from ..matchers import embedding
+    conf = (embedding.conf_from_config(cfg) if method in embedding.METHODS
+            else {"ratio": cfg.ratio} if method == "sift" else {})
     matcher = get_matcher(method, **conf)
     kind = matcher.feature_kind
     ext_conf = {"max_keypoints": cfg.sift_max_keypoints} if kind == "sift" else {}
