@@ -13,7 +13,8 @@ Two sources, either or both:
   day frame T + ``--offset`` the database image; F_gt comes from the two ground-truth cameras;
   same inlier rule (no F success or oracle: there are no annotated correspondences).
 All methods match the same keypoints (SIFT, ``--max-keypoints`` per image); the embedding
-variants build their graph on the strongest ``--graph-keypoints`` of each side.
+variants build their graph on all of them, or on the strongest ``--graph-keypoints`` of each
+side (the localizer caps its graphs at 1024 per side for speed).
 """
 from __future__ import annotations
 
@@ -44,8 +45,9 @@ def register(bsub) -> None:
     p.add_argument("--video", metavar="DIR", help="sequence folder with images/, images_night/, cameras.csv")
     p.add_argument("--methods", default=",".join(METHODS), help="comma-separated (default: all)")
     p.add_argument("--max-keypoints", type=int, default=4000, help="SIFT keypoints per image (default 4000)")
-    p.add_argument("--graph-keypoints", type=int, default=1024,
-                   help="embedding graph: keypoints per side (default 1024, the matcher default)")
+    p.add_argument("--graph-keypoints", type=int, default=0,
+                   help="embedding graph: strongest keypoints per side (default 0: all, the keypoints "
+                        "sift matches; the localizer's matcher default is 1024)")
     p.add_argument("--window-length", type=int, default=5, help="K for sp_temp on --video (default 5)")
     p.add_argument("--offset", type=int, default=2, help="--video: database frame = T + offset (default 2)")
     p.add_argument("--step", type=int, default=5, help="--video: every step-th frame is a query (default 5)")
@@ -84,8 +86,10 @@ def run_pairs(root, methods, extractor, graph_keypoints, ratio, eig_tol=None) ->
         pr = load_pair(d)
         F_gt = fundamental_8point(pr.corrs[:, :2], pr.corrs[:, 2:])
         f1, f2 = extractor.extract(pr.image1), extractor.extract(pr.image2)
+        g1, g2 = (np.argsort(-f.scores, kind="stable")[:graph_keypoints or None] for f in (f1, f2))
         row = {"pair": pr.name, "category": pr.category, "gt": len(pr.corrs),
                "keypoints": [len(f1), len(f2)], "oracle": oracle_count(pr.corrs, f1.keypoints, f2.keypoints),
+               "oracle_graph": oracle_count(pr.corrs, f1.keypoints[g1], f2.keypoints[g2]),
                "methods": {}}
         query = QueryFrame(image=pr.image1, features=f1, name=pr.name)
         db = DbImage(name=pr.name, features=f2, point3D_ids=np.arange(len(f2)), image=pr.image2)
@@ -184,11 +188,11 @@ def _summary(rows, methods, group) -> list[str]:
 
 
 def pairs_table(rows, methods) -> str:
-    head = ("| pair | GT | oracle | " + " | ".join(methods) + " |\n"
+    head = ("| pair | GT | oracle (all / graph kp) | " + " | ".join(methods) + " |\n"
             "|---|---|---|" + "---|" * len(methods))
     lines = [head]
     for r in rows:
-        lines.append(f"| {r['pair']} | {r['gt']} | {r['oracle']} | "
+        lines.append(f"| {r['pair']} | {r['gt']} | {r['oracle']} / {r['oracle_graph']} | "
                      + " | ".join(_cell(r["methods"].get(m)) for m in methods) + " |")
     lines += [l.replace("| **", "| | | **", 1) for l in _summary(rows, methods, [
         ("night (WGLBS)", {"WGLBS"}), ("day controls (WGBS, WGABS)", {"WGBS", "WGABS"})])]
@@ -222,12 +226,14 @@ def run(args) -> int:
     if args.pairs:
         rows = run_pairs(args.pairs, methods, extractor, args.graph_keypoints, args.ratio, args.eig_tol)
         results["pairs"] = rows
-        report += [f"### WxBS pairs ({args.pairs})", "", legend, "", pairs_table(rows, methods), ""]
+        report += [f"### WxBS pairs ({args.pairs}, graph keypoints per side: {args.graph_keypoints or 'all'})",
+                   "", legend, "", pairs_table(rows, methods), ""]
     if args.video:
         rows = run_video(args.video, methods, extractor, args.graph_keypoints, args.window_length,
                          args.offset, args.step, args.ratio, args.eig_tol)
         results["video"] = rows
-        report += [f"### Video day/night ({args.video}, db = T+{args.offset}, K = {args.window_length})",
+        report += [f"### Video day/night ({args.video}, db = T+{args.offset}, K = {args.window_length}, "
+                   f"graph keypoints per side: {args.graph_keypoints or 'all'})",
                    "", legend, "", video_table(rows, methods), ""]
     text = "\n".join(report)
     print(text)

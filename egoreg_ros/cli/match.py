@@ -5,8 +5,8 @@ IMG1 is the query (frame T), IMG2 the database image. The output has one match p
 (0, 0)), so any matcher's output can be scored independently. For ``sp_temp`` the frames
 preceding IMG1 come from ``--sequence DIR`` (image files in file-name order; if IMG1 is in
 DIR, the frames before it): the last K (``--window-length``) of them form the window through
-which IMG1's keypoints are tracked. Every keypoint of IMG2 takes part (a pair has no 3D
-points to restrict to).
+which IMG1's keypoints are tracked. Every keypoint of both images takes part (a pair has no
+3D points to restrict to, and no time budget: ``--graph-keypoints`` caps it).
 """
 from __future__ import annotations
 
@@ -37,6 +37,8 @@ def register(sub) -> None:
     p.add_argument("--sequence", metavar="DIR", default=None,
                    help="folder with the frames preceding IMAGE1 (file-name order), for sp_temp")
     p.add_argument("--out", required=True, help="output CSV (x1,y1,x2,y2 per match)")
+    p.add_argument("--graph-keypoints", type=int, default=0,
+                   help="embedding variants: strongest keypoints per image in the graph (default 0: all)")
     LocalizerConfig.add_arguments(p, only={"features", "ratio", "embedding_dim", "context_roi_scale",
                                            "window_length", "sift_max_keypoints"})
     p.set_defaults(func=run)
@@ -88,13 +90,17 @@ def klt_tracks(current: np.ndarray, previous: list[np.ndarray], keypoints: np.nd
 
 
 def match_pair(image1: np.ndarray, image2: np.ndarray, method: str, cfg: LocalizerConfig,
-               previous: list[np.ndarray] | None = None) -> np.ndarray:
-    """(M, 4) float64 matches x1 y1 x2 y2 of the two grey images with ``method``."""
+               previous: list[np.ndarray] | None = None, graph_keypoints: int = 0) -> np.ndarray:
+    """(M, 4) float64 matches x1 y1 x2 y2 of the two grey images with ``method``; the embedding
+    variants build their graph on the strongest ``graph_keypoints`` per image (0: all)."""
     from ..features import get_extractor
     from ..matchers import DbImage, QueryFrame, get_matcher
     from ..matchers import embedding
-    conf = (embedding.conf_from_config(cfg) if method in embedding.METHODS
-            else {"ratio": cfg.ratio} if method == "sift" else {})
+    if method in embedding.METHODS:
+        conf = dict(embedding.conf_from_config(cfg), max_query_keypoints=graph_keypoints,
+                    max_db_keypoints=graph_keypoints)
+    else:
+        conf = {"ratio": cfg.ratio} if method == "sift" else {}
     matcher = get_matcher(method, **conf)
     kind = matcher.feature_kind
     ext_conf = {"max_keypoints": cfg.sift_max_keypoints} if kind == "sift" else {}
@@ -128,7 +134,7 @@ def run(args) -> int:
                 log.warning("only %d previous frames in %s (window length %d)", len(paths),
                             args.sequence, cfg.window_length)
     try:
-        matches = match_pair(img1, img2, args.method, cfg, previous)
+        matches = match_pair(img1, img2, args.method, cfg, previous, args.graph_keypoints)
     except SequenceRequiredError as exc:
         raise CliError(f"{exc}; a single pair has no sequence") from None
     write_matches_csv(args.out, matches)

@@ -42,8 +42,9 @@ from ..context import ContextDescriptor
 from ..embedding import EIG_TOL, cross_affinity, joint_embedding, within_query_affinity
 from .base import DbImage, Matcher, QueryFrame, SequenceRequiredError, empty_matches
 
-
 log = logging.getLogger(__name__)
+
+METHODS = ("torki", "eq4", "sp", "sp_temp")
 
 
 def effective_window(positions: np.ndarray, min_tracked: int) -> tuple[int, np.ndarray]:
@@ -57,9 +58,6 @@ def effective_window(positions: np.ndarray, min_tracked: int) -> tuple[int, np.n
     while K > 1 and counts[K] < min_tracked:
         K -= 1
     return K, tracked[K]
-
-
-METHODS = ("torki", "eq4", "sp", "sp_temp")
 
 
 def conf_from_config(cfg) -> dict:
@@ -88,8 +86,8 @@ class EmbeddingMatcher(Matcher):
         "context_reg": 1e-2,           # covariance regulariser, relative to trace / d
         "k_cross": 8,                  # query-database candidates per keypoint (k-NN union)
         "k_spatial": 8,                # spatial neighbours per query keypoint
-        "assignment_candidates": 8,    # embedding neighbours per query keypoint in the Hungarian
-        "max_query_keypoints": 1024,   # graph size: the eigenproblem dominates the time
+        "assignment_candidates": 4,    # embedding neighbours per query keypoint in the Hungarian
+        "max_query_keypoints": 1024,   # graph size per side (0: all); sets the time per image
         "max_db_keypoints": 1024,
         "eig_tol": EIG_TOL,            # ARPACK relative residual tolerance
         "window_length": 0,            # K used of the given tracks (0: all of them)
