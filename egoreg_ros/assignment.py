@@ -2,17 +2,19 @@
 
 The paper treats the embedded query and database keypoints as the two sides of a bipartite
 graph, solves the assignment with the Hungarian algorithm and keeps a pair only if it passes
-the ratio test against the second-closest database keypoint. A dense (p x q) Hungarian costs
-~0.1 s at 2000 x 1500, too slow for 25 database images per frame, so the assignment is solved
-on candidate pairs: each query keypoint's ``candidates`` nearest database keypoints in the
-embedding, plus one private "unassigned" option of cost higher than every candidate (so a
-full matching always exists and a query keypoint stays unassigned only when its candidates
-are taken). ``scipy.sparse.csgraph.min_weight_full_bipartite_matching`` (LAPJVsp) solves it.
-A pair that survives the ratio test has its query's nearest database keypoint as partner
-(otherwise its distance ratio to the closest other one is >= 1), and that partner is always
-among the candidates, so restricting to candidates changes which of two query keypoints
-competing for one database keypoint wins only when the dense optimum would route around
-through non-candidate pairs.
+the ratio test against the second-closest database keypoint. A dense (p x q) Hungarian
+(``scipy.optimize.linear_sum_assignment``) costs ~0.1 s at 2000 x 1500, too slow for 25
+database images per frame, so the assignment is solved on candidate pairs: each query
+keypoint's ``k`` nearest database keypoints in the embedding (the matcher uses k = 4), plus
+one private "unassigned" option of cost higher than every candidate, so that a full matching
+always exists and a query keypoint stays unassigned only when all its candidates are taken;
+``scipy.sparse.csgraph.min_weight_full_bipartite_matching`` (LAPJVsp) solves it. A pair that
+survives the ratio test has its query's nearest database keypoint as partner (otherwise its
+distance ratio to that nearest one is >= 1), and that partner is always a candidate; the
+restriction only changes how conflicts between query keypoints are resolved: with all
+columns as candidates the dense optimum pushes a displaced keypoint to a far column (where
+it then fails the ratio test), here it may stay unassigned. On the synthetic test pair k = 2,
+4 and 8 keep 719/690/683 pairs of which 634/611/610 correct; 4 halves the time of 8.
 """
 from __future__ import annotations
 
