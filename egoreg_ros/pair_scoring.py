@@ -7,7 +7,9 @@ The rules are those of ``../shared/data/README.md`` for the WxBS pairs:
 - pair success: F estimated from the matches by MAGSAC (1 px) has a mean symmetric
   point-line distance over the ground-truth correspondences below 10 px;
 - the oracle figure: how many ground-truth correspondences have a detected keypoint within
-  4 px in both images (an upper bound on what any matcher of these keypoints can find there).
+  4 px in both images (an upper bound on what any matcher of these keypoints can find there);
+- the chance level: the inlier ratio of random keypoint pairs (a wide epipolar band over a
+  small image lets some random pairs in).
 For a sequence with known cameras, F_gt comes from the relative pose instead
 (:func:`fundamental_from_cameras`); the same inlier rule applies.
 """
@@ -132,6 +134,16 @@ def oracle_count(corrs: np.ndarray, kp1: np.ndarray, kp2: np.ndarray, radius: fl
     d1, _ = cKDTree(np.asarray(kp1, np.float64)).query(corrs[:, :2])
     d2, _ = cKDTree(np.asarray(kp2, np.float64)).query(corrs[:, 2:])
     return int(np.sum((d1 < radius) & (d2 < radius)))
+
+
+def random_inlier_ratio(F_gt: np.ndarray, kp1: np.ndarray, kp2: np.ndarray, samples: int = 20000,
+                        seed: int = 0) -> float:
+    """Inlier ratio of random keypoint pairs: what a matcher without signal scores."""
+    if len(kp1) == 0 or len(kp2) == 0:
+        return 0.0
+    rng = np.random.default_rng(seed)
+    m = np.hstack([kp1[rng.integers(0, len(kp1), samples)], kp2[rng.integers(0, len(kp2), samples)]])
+    return float(inlier_mask(F_gt, m).mean())
 
 
 @dataclass

@@ -64,6 +64,15 @@ def test_inlier_rule_and_f_success():
     assert ps.score_matches(F, good[:5], corrs).f_error == np.inf       # too few for MAGSAC
 
 
+def test_random_inlier_ratio_matches_band_area():
+    # horizontal epipolar lines (pure x-translation): a random pair is an inlier when
+    # |y1 - y2| < 4; for y uniform on [0, 100) that has probability 1 - (1 - 0.04)^2 = 0.0784
+    F = np.array([[0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
+    rng = np.random.default_rng(3)
+    kp = rng.uniform(0, 100, (5000, 2))
+    assert abs(ps.random_inlier_ratio(F, kp, kp, samples=50000) - 0.0784) < 0.005
+
+
 def test_oracle_count_by_hand():
     corrs = np.array([[10.0, 10, 50, 50], [100, 100, 200, 200], [30, 30, 70, 70]])
     kp1 = np.array([[11.0, 12.0], [100, 103.5], [300, 300]])

@@ -28,7 +28,7 @@ import numpy as np
 
 from ..io_utils import InputError, atomic_write_text, read_gray
 from ..pair_scoring import (PairScore, fundamental_8point, fundamental_from_cameras, inlier_mask,
-                            list_pairs, load_pair, oracle_count, score_matches)
+                            list_pairs, load_pair, oracle_count, random_inlier_ratio, score_matches)
 
 log = logging.getLogger(__name__)
 
@@ -90,6 +90,7 @@ def run_pairs(root, methods, extractor, graph_keypoints, ratio, eig_tol=None) ->
         row = {"pair": pr.name, "category": pr.category, "gt": len(pr.corrs),
                "keypoints": [len(f1), len(f2)], "oracle": oracle_count(pr.corrs, f1.keypoints, f2.keypoints),
                "oracle_graph": oracle_count(pr.corrs, f1.keypoints[g1], f2.keypoints[g2]),
+               "chance": random_inlier_ratio(F_gt, f1.keypoints, f2.keypoints),
                "methods": {}}
         query = QueryFrame(image=pr.image1, features=f1, name=pr.name)
         db = DbImage(name=pr.name, features=f2, point3D_ids=np.arange(len(f2)), image=pr.image2)
@@ -188,13 +189,13 @@ def _summary(rows, methods, group) -> list[str]:
 
 
 def pairs_table(rows, methods) -> str:
-    head = ("| pair | GT | oracle (all / graph kp) | " + " | ".join(methods) + " |\n"
-            "|---|---|---|" + "---|" * len(methods))
+    head = ("| pair | GT | oracle (all / graph kp) | chance ratio | " + " | ".join(methods) + " |\n"
+            "|---|---|---|---|" + "---|" * len(methods))
     lines = [head]
     for r in rows:
-        lines.append(f"| {r['pair']} | {r['gt']} | {r['oracle']} / {r['oracle_graph']} | "
+        lines.append(f"| {r['pair']} | {r['gt']} | {r['oracle']} / {r['oracle_graph']} | {r['chance']:.3f} | "
                      + " | ".join(_cell(r["methods"].get(m)) for m in methods) + " |")
-    lines += [l.replace("| **", "| | | **", 1) for l in _summary(rows, methods, [
+    lines += [l.replace("| **", "| | | | **", 1) for l in _summary(rows, methods, [
         ("night (WGLBS)", {"WGLBS"}), ("day controls (WGBS, WGABS)", {"WGBS", "WGABS"})])]
     return "\n".join(lines)
 
@@ -222,7 +223,8 @@ def run(args) -> int:
     extractor = get_extractor("sift", max_keypoints=args.max_keypoints)
     report, results = [], {}
     legend = ("cells: matches / inliers / inlier ratio (+ F: F recovered); summary rows: mean "
-              "matches / mean inliers / ratio of the means / F successes")
+              "matches / mean inliers / ratio of the means / F successes; chance ratio: inlier "
+              "ratio of random keypoint pairs")
     if args.pairs:
         rows = run_pairs(args.pairs, methods, extractor, args.graph_keypoints, args.ratio, args.eig_tol)
         results["pairs"] = rows
