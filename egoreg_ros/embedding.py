@@ -59,7 +59,7 @@ log = logging.getLogger(__name__)
 
 DENSE_SOLVER_MAX = 200      # components up to this size are solved densely (LAPACK)
 EIG_TOL = 0.1               # ARPACK relative residual tolerance (see module docstring)
-EDGE_MIN = 1e-8            # weights below this are numerically no edge (components are structural)
+EDGE_MIN = 1e-8             # weights below this are numerically no edge (components are structural)
 TRACK_NOISE_PX = 1.0        # floor of the temporal bandwidth, per frame (KLT accuracy)
 
 
@@ -88,8 +88,8 @@ def nn_bandwidth(a: np.ndarray, b: np.ndarray, max_rows: int = 256) -> float:
 def knn_union(cost: np.ndarray, k: int, cost_t: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Row/col indices of the union of each row's and each column's k lowest-cost entries.
 
-    ``cost_t``, the transpose as a C-contiguous array, saves selecting along columns (several
-    times slower in numpy than along rows).
+    ``cost_t``, the transpose as a C-contiguous array (e.g. from its own distance product),
+    saves selecting along columns, which numpy does 3-4x slower than along rows.
     """
     p, q = cost.shape
     kr, kc = min(k, q), min(k, p)
