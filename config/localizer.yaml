@@ -53,6 +53,9 @@ egoreg_localizer:
     klt_max_level: 3
     # Forward-backward KLT check: largest round-trip error (pixels).
     klt_fb_max_error_px: 1.0
+    # Track in local-contrast-normalised frames (LK assumes constant brightness, which night frames
+    # break).
+    klt_normalize_contrast: true
     # sensor_msgs/Image topic.
     image_topic: "/camera/image_raw"
     # Subscribe to <image_topic>/compressed (sensor_msgs/CompressedImage) instead of raw images.

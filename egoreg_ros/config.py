@@ -52,6 +52,8 @@ class LocalizerConfig:
     klt_win_size: int = _f(21, "Lucas-Kanade window side (pixels) of the KLT tracks.")
     klt_max_level: int = _f(3, "Lucas-Kanade pyramid levels above full resolution.")
     klt_fb_max_error_px: float = _f(1.0, "Forward-backward KLT check: largest round-trip error (pixels).")
+    klt_normalize_contrast: bool = _f(True, "Track in local-contrast-normalised frames (LK assumes constant "
+                                      "brightness, which night frames break).")
     # --- ROS only
     image_topic: str = _f("/camera/image_raw", "sensor_msgs/Image topic.", cli=False)
     compressed: bool = _f(False, "Subscribe to <image_topic>/compressed (sensor_msgs/CompressedImage) "

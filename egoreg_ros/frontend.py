@@ -60,6 +60,7 @@ class FrontEnd:
         self.window = SlidingWindow(length=config.window_length, win_size=config.klt_win_size,
                                     max_level=config.klt_max_level,
                                     fb_max_error_px=config.klt_fb_max_error_px,
+                                    normalize_contrast=config.klt_normalize_contrast,
                                     min_link_fraction=config.window_min_link_fraction)
         self.frames = 0   # frames pushed
         self.pruned = 0   # of which pruned

@@ -14,9 +14,9 @@ import numpy as np
 
 from .cameras import CameraPose
 from .config import LocalizerConfig
-from .features import get_extractor
+from .features import extractor_for_config
 from .map.format import LocalizationMap, MapError
-from .matchers import QueryFrame, matcher_class
+from .matchers import QueryFrame, matcher_for_config
 from .pose import estimate_absolute_pose
 
 log = logging.getLogger(__name__)
@@ -46,23 +46,6 @@ class PoseResult:
         return float(self.timings.get("total", 0.0))
 
 
-def matcher_from_config(cfg: LocalizerConfig):
-    """The configured matcher, given the config values its options name."""
-    cls = matcher_class(cfg.method)
-    available = {"ratio": cfg.ratio, "embedding_dim": cfg.embedding_dim,
-                 "roi_scale": cfg.context_roi_scale, "features": cfg.feature_kind,
-                 "num_threads": cfg.num_threads}
-    return cls(**{k: v for k, v in available.items() if k in cls.default_conf})
-
-
-def extractor_from_config(cfg: LocalizerConfig):
-    kind = cfg.feature_kind
-    if kind == "sift":
-        return get_extractor("sift", max_keypoints=cfg.sift_max_keypoints)
-    return get_extractor(kind, max_keypoints=cfg.xfeat_max_keypoints, max_image_size=cfg.xfeat_max_size,
-                         num_threads=cfg.num_threads)
-
-
 class Localizer:
     def __init__(self, config: LocalizerConfig, map: LocalizationMap | None = None):
         self.config = config.validate()
@@ -76,8 +59,8 @@ class Localizer:
             raise MapError(f"{map.path}: method {config.method!r} needs {self.kind} features, the map has "
                            f"{', '.join(map.feature_kinds)}; rebuild with `egoreg map build --features sift,{self.kind}`")
         self.retrieval = map.retrieval(self.kind)
-        self.extractor = extractor_from_config(config)
-        self.matcher = matcher_from_config(config)
+        self.extractor = extractor_for_config(config)
+        self.matcher = matcher_for_config(config)
 
     @property
     def needs_tracks(self) -> bool:

@@ -20,6 +20,12 @@ Behaviour the paper leaves open, as this module decides it:
   from the new frame (an automatic reset). :meth:`SlidingWindow.push` returns whether the
   frame was linked. A frame with too few corners to judge (< :data:`LINK_MIN_PROBES`) is
   linked. The caller may also decide a reset itself (:meth:`SlidingWindow.reset`).
+* **Brightness changes**: LK assumes constant brightness, which night frames break
+  (floodlights, auto-exposure, the simulated night of video/images_night changes from frame
+  to frame). With ``normalize_contrast`` (default) frames are tracked after a local
+  mean/std normalisation (:func:`local_contrast`); on kitti-snippet-1/images_night, of 4000
+  keypoints of frame 10, plain LK keeps 449 / 9 / 0 through 1 / 2 / 3 previous frames, LK on
+  normalised frames 1153 / 742 / 623 (222 through 5).
 * **Threads**: the window's state is one immutable tuple of frames that every push replaces
   whole, so :meth:`SlidingWindow.snapshot` is O(1) and a worker thread may track against a
   snapshot while the camera thread keeps pushing.
@@ -61,9 +67,21 @@ class Tracks:
         return int(self.positions.shape[0]) - 1
 
 
+def local_contrast(gray: np.ndarray, radius: int = 15) -> np.ndarray:
+    """Local mean/std normalisation (31 x 31 box, after a sigma-1 blur), back to 8 bits."""
+    x = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), 1.0)
+    k = (2 * radius + 1, 2 * radius + 1)
+    m = cv2.blur(x, k)
+    s = np.sqrt(np.maximum(cv2.blur(x * x, k) - m * m, 0.0)) + 2.0
+    return np.clip((x - m) / s * 40.0 + 128.0, 0, 255).astype(np.uint8)
+
+
 @dataclass(frozen=True)
 class WindowFrame:
-    """One accepted frame as the window keeps it (arrays are read-only)."""
+    """One accepted frame as the window keeps it (arrays are read-only).
+
+    gray: the image the tracks are computed in (the frame, or its local-contrast
+    normalisation when the window normalises)."""
     gray: np.ndarray
     coarse: np.ndarray       # the frame downscaled to long side LINK_LONG_SIDE
     probes: np.ndarray       # (P, 1, 2) float32 corners in ``coarse`` for the link check
@@ -134,7 +152,8 @@ class SlidingWindow:
     """The last ``length + 1`` accepted frames (K = ``length`` previous frames + the current one)."""
 
     def __init__(self, length: int = 5, win_size: int = 21, max_level: int = 3,
-                 fb_max_error_px: float = 1.0, min_link_fraction: float = 0.3):
+                 fb_max_error_px: float = 1.0, min_link_fraction: float = 0.3,
+                 normalize_contrast: bool = True):
         if length < 1:
             raise ValueError("window length K must be >= 1")
         if not 0.0 <= min_link_fraction <= 1.0:
@@ -143,6 +162,7 @@ class SlidingWindow:
         self.params = LKParams(win_size=int(win_size), max_level=int(max_level),
                                fb_max_error_px=float(fb_max_error_px))
         self.min_link_fraction = float(min_link_fraction)
+        self.normalize_contrast = bool(normalize_contrast)
         self._frames: tuple = ()
         self._sequence = 0
         self.last_link_fraction = float("nan")  # of the last push (NaN: nothing to link to)
@@ -160,9 +180,9 @@ class SlidingWindow:
         gray = np.asarray(gray)
         if gray.ndim != 2 or gray.dtype != np.uint8 or gray.size == 0:
             raise ValueError(f"push expects an 8-bit grey image, got {gray.dtype} {gray.shape}")
-        gray = gray.copy()
-        gray.setflags(write=False)
         coarse = _downscale(gray, LINK_LONG_SIDE)
+        gray = local_contrast(gray) if self.normalize_contrast else gray.copy()
+        gray.setflags(write=False)
         probes = cv2.goodFeaturesToTrack(coarse, LINK_MAX_PROBES, 0.01, max(2.0, max(coarse.shape) / 16))
         probes = np.zeros((0, 1, 2), np.float32) if probes is None else probes.astype(np.float32)
         coarse.setflags(write=False)
@@ -196,6 +216,18 @@ class SlidingWindow:
     def track(self, keypoints) -> Tracks:
         """Tracks of the newest pushed frame's keypoints (see :meth:`WindowSnapshot.track`)."""
         return self.snapshot().track(keypoints)
+
+
+def tracks_through(frames: list, keypoints, **window_options) -> Tracks:
+    """Tracks of ``keypoints`` of the last of ``frames`` (oldest first) back through the others:
+    a SlidingWindow over exactly these frames (no link check: the caller says they are one
+    sequence), for ``egoreg match --sequence`` and the matching benchmarks."""
+    if len(frames) < 1:
+        raise ValueError("tracks_through needs at least the current frame")
+    win = SlidingWindow(length=max(1, len(frames) - 1), min_link_fraction=0.0, **window_options)
+    for f in frames:
+        win.push(f)
+    return win.track(keypoints)
 
 
 def _inside(pts: np.ndarray, w: int, h: int) -> np.ndarray:

@@ -150,10 +150,10 @@ def test_sp_temp_shortens_the_window_when_tracks_are_lost():
     assert len(pairs) > 50
 
 
-def test_sp_temp_with_klt_tracks_from_the_cli_helper():
-    from egoreg_ros.cli.match import klt_tracks
+def test_sp_temp_with_tracks_from_the_window():
+    from egoreg_ros.window import tracks_through
     cur, f, positions, db_img, H, frames = _sequence_case()
-    tracks = klt_tracks(cur, frames[-2::-1], f.keypoints)
+    tracks = tracks_through(list(frames), f.keypoints)
     ok = tracks.valid
     assert ok.mean() > 0.8
     err = np.linalg.norm(tracks.positions[:, ok] - positions[:, ok], axis=2)

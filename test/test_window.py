@@ -158,3 +158,23 @@ def test_push_copies_the_caller_buffer():
     before = win.snapshot().frames[0].gray.copy()
     buf[:] = 0                                        # a camera driver reusing its buffer
     np.testing.assert_array_equal(win.snapshot().frames[0].gray, before)
+
+
+def test_contrast_normalisation_keeps_tracks_through_brightness_changes():
+    """Night frames change brightness from frame to frame: with local-contrast normalisation
+    the tracks survive (and still recover the translation); plain LK loses most of them."""
+    base = texture(seed=3)
+    frames = [np.clip(shifted(base, 2.0 * k, 1.0 * k).astype(np.float32) * g + o, 0, 255).astype(np.uint8)
+              for k, (g, o) in enumerate([(1.0, 0), (0.55, 30), (1.4, -40), (0.7, 10)])]
+    kp = corners(frames[-1])
+    results = {}
+    for norm in (True, False):
+        win = SlidingWindow(length=3, normalize_contrast=norm, min_link_fraction=0.0)
+        for f in frames:
+            win.push(f)
+        results[norm] = win.track(kp)
+    good = results[True]
+    assert good.valid.mean() > 0.8
+    expected = kp[good.valid] - np.array([2.0, 1.0]) * 3  # 3 frames back, 2 px/1 px per frame
+    assert np.median(np.linalg.norm(good.positions[3, good.valid] - expected, axis=1)) < 0.2
+    assert results[False].valid.mean() < 0.5 * good.valid.mean()

@@ -113,7 +113,7 @@ def run_pairs(root, methods, extractor, graph_keypoints, ratio, eig_tol=None) ->
 def run_video(root, methods, extractor, graph_keypoints, window_length, offset, step, ratio,
               eig_tol=None) -> list[dict]:
     from ..cameras import read_cameras_csv
-    from ..cli.match import klt_tracks
+    from ..window import tracks_through
     from ..matchers import DbImage, QueryFrame
     root = Path(root)
     cams = read_cameras_csv(root / "cameras.csv")
@@ -134,7 +134,7 @@ def run_video(root, methods, extractor, graph_keypoints, window_length, offset, 
             img_d, fd = db_cache[dn]
             fq = extractor.extract(img_q)
             prev = [read_gray(root / sub / names[t - p]) for p in range(1, window_length + 1)]
-            tracks = klt_tracks(img_q, prev, fq.keypoints)
+            tracks = tracks_through(list(prev[::-1]) + [img_q], fq.keypoints)
             F_gt = fundamental_from_cameras(cams[qn], cams[dn])
             query = QueryFrame(image=img_q, features=fq, tracks=tracks, name=qn)
             db = DbImage(name=dn, features=fd, point3D_ids=np.arange(len(fd)), image=img_d)

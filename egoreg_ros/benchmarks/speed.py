@@ -57,7 +57,7 @@ def _frame(img: np.ndarray, size, shift=(0, 0)) -> np.ndarray:
 
 def run(args) -> int:
     from ..cli import CliError
-    from ..cli.match import klt_tracks
+    from ..window import tracks_through
     from ..features import get_extractor
     from ..matchers import DbImage, QueryFrame, get_matcher
     from pathlib import Path
@@ -99,7 +99,7 @@ def run(args) -> int:
         f = sift.extract(cur)
         feat_s.append(time.perf_counter() - t)
         t = time.perf_counter()
-        tracks = klt_tracks(cur, prev, f.keypoints)
+        tracks = tracks_through(list(prev[::-1]) + [cur], f.keypoints)
         klt_s.append(time.perf_counter() - t)
         for m, matcher in matchers.items():
             q = QueryFrame(cur, f, tracks=tracks, name=qn)

@@ -13,17 +13,13 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from ..config import LocalizerConfig
 from ..io_utils import InputError, atomic_write_text, list_images, read_gray
+from ..window import tracks_through
 
 log = logging.getLogger(__name__)
-
-_KLT = dict(winSize=(21, 21), maxLevel=3,
-            criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.01))
-_FB_MAX_PX = 1.0
 
 
 def register(sub) -> None:
@@ -57,73 +53,19 @@ def previous_frames(sequence_dir, image1, K: int) -> list[Path]:
     return paths[-K:]
 
 
-def local_contrast(gray: np.ndarray, radius: int = 15) -> np.ndarray:
-    """Local mean/std normalisation (31 x 31 box, after a sigma-1 blur), back to 8 bits.
-
-    LK assumes constant brightness; night frames (floodlights, auto-exposure, the simulated
-    night of video/images_night, whose brightness changes from frame to frame) break it. On
-    kitti-snippet-1/images_night, of 4000 keypoints of frame 10, plain LK keeps 449 / 9 / 0
-    through 1 / 2 / 3 previous frames, LK on these normalised frames 1153 / 742 / 623 (222
-    through 5).
-    """
-    x = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), 1.0)
-    k = (2 * radius + 1, 2 * radius + 1)
-    m = cv2.blur(x, k)
-    s = np.sqrt(np.maximum(cv2.blur(x * x, k) - m * m, 0.0)) + 2.0
-    return np.clip((x - m) / s * 40.0 + 128.0, 0, 255).astype(np.uint8)
-
-
-def klt_tracks(current: np.ndarray, previous: list[np.ndarray], keypoints: np.ndarray):
-    """Tracks of ``keypoints`` of ``current`` back through ``previous`` (newest first).
-
-    Pyramidal LK on local-contrast-normalised frames (:func:`local_contrast`) with a
-    forward-backward check (round trip within 1 px) at every step; lost points get NaN
-    positions from there on and valid = False. A stand-in for ``window.SlidingWindow`` used by
-    ``egoreg match --sequence`` and ``egoreg bench match --video`` only.
-    """
-    from ..window import Tracks
-    kp = np.asarray(keypoints, np.float32).reshape(-1, 2)
-    pos = np.full((len(previous) + 1, len(kp), 2), np.nan, np.float32)
-    pos[0] = kp
-    alive = np.ones(len(kp), bool)
-    frames = [local_contrast(current)] + [local_contrast(p) for p in previous]
-    h, w = current.shape
-    for step in range(1, len(frames)):
-        idx = np.flatnonzero(alive)
-        if idx.size == 0:
-            break
-        if previous[step - 1].shape != current.shape:
-            raise InputError("sequence frames must all have the size of IMAGE1")
-        start = pos[step - 1, idx].reshape(-1, 1, 2)
-        fwd, st_f, _ = cv2.calcOpticalFlowPyrLK(frames[step - 1], frames[step], start, None, **_KLT)
-        back, st_b, _ = cv2.calcOpticalFlowPyrLK(frames[step], frames[step - 1], fwd, None, **_KLT)
-        fwd = fwd.reshape(-1, 2)
-        fb = np.linalg.norm(back.reshape(-1, 2) - start.reshape(-1, 2), axis=1)
-        inside = (fwd[:, 0] >= 0) & (fwd[:, 0] <= w - 1) & (fwd[:, 1] >= 0) & (fwd[:, 1] <= h - 1)
-        ok = (st_f.ravel() == 1) & (st_b.ravel() == 1) & (fb <= _FB_MAX_PX) & inside
-        pos[step, idx[ok]] = fwd[ok]
-        alive[idx[~ok]] = False
-    return Tracks(positions=pos, valid=alive)
-
-
 def match_pair(image1: np.ndarray, image2: np.ndarray, method: str, cfg: LocalizerConfig,
                previous: list[np.ndarray] | None = None, graph_keypoints: int = 0) -> np.ndarray:
     """(M, 4) float64 matches x1 y1 x2 y2 of the two grey images with ``method``; the embedding
     variants build their graph on the strongest ``graph_keypoints`` per image (0: all)."""
-    from ..features import get_extractor
-    from ..matchers import DbImage, QueryFrame, get_matcher
-    from ..matchers import embedding
-    if method in embedding.METHODS:
-        conf = dict(embedding.conf_from_config(cfg), max_query_keypoints=graph_keypoints,
-                    max_db_keypoints=graph_keypoints)
-    else:
-        conf = {"ratio": cfg.ratio} if method == "sift" else {}
-    matcher = get_matcher(method, **conf)
-    kind = matcher.feature_kind
-    ext_conf = {"max_keypoints": cfg.sift_max_keypoints} if kind == "sift" else {}
-    extractor = get_extractor(kind, **ext_conf)
+    from dataclasses import replace
+
+    from ..features import extractor_for_config
+    from ..matchers import DbImage, QueryFrame, matcher_for_config
+    cfg = replace(cfg, method=method)
+    matcher = matcher_for_config(cfg, max_query_keypoints=graph_keypoints, max_db_keypoints=graph_keypoints)
+    extractor = extractor_for_config(cfg)
     f1, f2 = extractor.extract(image1), extractor.extract(image2)
-    tracks = klt_tracks(image1, previous, f1.keypoints) if previous else None
+    tracks = tracks_through(list(previous[::-1]) + [image1], f1.keypoints) if previous else None
     query = QueryFrame(image=image1, features=f1, tracks=tracks)
     db = DbImage(name="image2", features=f2, point3D_ids=np.arange(len(f2)), image=image2)
     pairs = matcher.match(query, db)

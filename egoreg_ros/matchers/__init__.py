@@ -29,3 +29,15 @@ def matcher_class(method: str) -> type:
 
 def get_matcher(method: str, **conf) -> Matcher:
     return matcher_class(method)(**conf)
+
+
+def matcher_for_config(cfg, **overrides) -> Matcher:
+    """The configured matcher (``cfg.method``). Its options named like a LocalizerConfig field
+    take that field's value (ratio, embedding_dim, context_roi_scale, window_length,
+    num_threads); ``features`` is the config's feature family. ``overrides`` apply to the
+    options the matcher has and are ignored otherwise."""
+    cls = matcher_class(cfg.method)
+    values = {**cfg.to_dict(), "features": cfg.feature_kind}
+    conf = {k: values[k] for k in cls.default_conf if k in values}
+    conf.update({k: v for k, v in overrides.items() if k in cls.default_conf})
+    return cls(**conf)

@@ -60,12 +60,6 @@ def effective_window(positions: np.ndarray, min_tracked: int) -> tuple[int, np.n
     return K, tracked[K]
 
 
-def conf_from_config(cfg) -> dict:
-    """Matcher options from a ``LocalizerConfig`` (the fields it shares with these matchers)."""
-    return {"features": cfg.feature_kind, "ratio": cfg.ratio, "embedding_dim": cfg.embedding_dim,
-            "context_roi_scale": cfg.context_roi_scale, "window_length": cfg.window_length}
-
-
 def _strongest(idx: np.ndarray, scores: np.ndarray, cap: int) -> np.ndarray:
     """The ``cap`` highest-scoring of ``idx`` (all when cap <= 0), in ascending index order."""
     if cap and len(idx) > cap:
