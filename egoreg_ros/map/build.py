@@ -96,8 +96,7 @@ def build_map(images_dir, out, names_file=None, cameras_csv=None, align_csv=None
                 raise InputError(f"{n}: image is {g.shape[1]}x{g.shape[0]} but cameras file says "
                                  f"{known_cams[n].width}x{known_cams[n].height}")
             feats[n] = sift.extract(g)
-            if "xfeat" in opts.features:
-                grays[n] = g
+            grays[n] = g  # for XFeat and the matchers' precomputed database extras
             if (i + 1) % 10 == 0 or i + 1 == len(names):
                 log.info("  SIFT: %d/%d images (%d keypoints in the last)", i + 1, len(names), len(feats[n]))
         timings["features_s"] = time.perf_counter() - t0
@@ -213,7 +212,8 @@ def build_map(images_dir, out, names_file=None, cameras_csv=None, align_csv=None
         writer.write_cameras(db_cams)
         writer.save_npz("points3D.npz", {"ids": ids, "xyz": xyz, "track_length": track})
         for kind, (fl, pl) in kinds.items():
-            writer.write_features(kind, reg_names, fl, pl)
+            writer.write_features(kind, reg_names, fl, pl,
+                                  extras=_db_extras(kind, [grays[n] for n in reg_names], fl))
         retrieval_info = {}
         for kind, (fl, _) in kinds.items():
             retrieval_info[kind] = _write_retrieval(writer, kind, [f.descriptors for f in fl], opts.seed)
@@ -284,6 +284,20 @@ def _incremental_mapping(db_path, images_dir, work: Path, n_images: int, fixed: 
         raise MapError("structure from motion failed: no initial image pair found, even with a relaxed "
                        "initialisation; the photos may not overlap enough")
     return best, best_attempt
+
+
+def _db_extras(kind: str, images: list, feats: list) -> dict:
+    """Per-keypoint arrays the matchers want precomputed for database images (the paper's
+    context descriptors), concatenated in the features file's order."""
+    from ..matchers import get_matcher
+    t0 = time.perf_counter()
+    per_image = [get_matcher("eq4", features=kind).db_extras(g, f) for g, f in zip(images, feats)]
+    if not per_image or not per_image[0]:
+        return {}
+    out = {k: np.concatenate([e[k] for e in per_image]) for k in per_image[0]}
+    log.info("  %s: context descriptors of %d database keypoints (%.1f s)", kind,
+             sum(len(f) for f in feats), time.perf_counter() - t0)
+    return out
 
 
 def _xfeat_points(rec, names: list, grays: dict, opts: MapBuildOptions, first_id: int):
