@@ -1,9 +1,8 @@
 """colcon builds the package into the layout ``ros2 run egoreg_ros localizer`` relies on.
 
-Needs colcon (colcon-core, colcon-ros, colcon-python-setup-py): on PATH, at $EGOREG_COLCON, or in
-/work/colcon-venv (``python -m venv /work/colcon-venv && /work/colcon-venv/bin/pip install
-colcon-core colcon-ros colcon-python-setup-py``: about 13 s); skipped with that message otherwise.
-The build itself takes about 2 s.
+Needs colcon (colcon-core, colcon-ros, colcon-python-setup-py; scripts/setup.sh installs them,
+about 13 s): at $EGOREG_COLCON, beside the test interpreter, or on PATH; skipped with that
+message otherwise. The build itself takes about 2 s.
 """
 from __future__ import annotations
 
@@ -20,7 +19,7 @@ PACKAGE_FILES = ["egoreg_ros", "config", "resource", "package.xml", "setup.py", 
 
 
 def _colcon() -> str | None:
-    for c in (os.environ.get("EGOREG_COLCON"), shutil.which("colcon"), "/work/colcon-venv/bin/colcon"):
+    for c in (os.environ.get("EGOREG_COLCON"), str(Path(sys.executable).parent / "colcon"), shutil.which("colcon")):
         if c and Path(c).is_file() and os.access(c, os.X_OK):
             return c
     return None
@@ -29,8 +28,8 @@ def _colcon() -> str | None:
 def test_colcon_build_gives_the_ros2_run_layout(tmp_path):
     colcon = _colcon()
     if colcon is None:
-        pytest.skip("colcon not found (set EGOREG_COLCON, or: python -m venv /work/colcon-venv && "
-                    "/work/colcon-venv/bin/pip install colcon-core colcon-ros colcon-python-setup-py)")
+        pytest.skip("colcon not found (set EGOREG_COLCON, or: pip install colcon-core colcon-ros "
+                    "colcon-python-setup-py, as scripts/setup.sh does)")
     src = tmp_path / "ws" / "src" / "egoreg_ros"
     src.mkdir(parents=True)
     for name in PACKAGE_FILES:

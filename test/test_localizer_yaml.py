@@ -34,10 +34,10 @@ def test_issue_parameters_are_present():
             "max_registration_rate", "keypoint_noise_px"} <= names
 
 
-def test_the_ros_documentation_lists_every_parameter():
-    doc = (YAML.parents[1] / "docs" / "ROS.md").read_text()
+def test_the_readme_lists_every_parameter():
+    doc = (YAML.parents[1] / "README.md").read_text()
     missing = [f.name for f in fields(LocalizerConfig) if f"| `{f.name}` |" not in doc]
-    assert not missing, f"docs/ROS.md parameter table lacks {missing}"
+    assert not missing, f"README.md parameter table lacks {missing}"
 
 
 def test_yaml_is_the_generated_one():

@@ -26,6 +26,20 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+def _registrable_frames(labels_csv: Path, min_landmark_fraction: float = 0.3) -> list[str]:
+    """Frames not labelled unstable whose view the landmark covers by at least the fraction."""
+    import csv
+    with open(labels_csv, newline="") as f:
+        return [r["name"] for r in csv.DictReader(f)
+                if r["unstable"] == "0" and float(r["landmark_fraction"]) >= min_landmark_fraction]
+
+
+def _map_has(map_dir: Path, kinds: list) -> bool:
+    import json
+    mf = map_dir / "manifest.json"
+    return mf.is_file() and set(kinds) <= set(json.loads(mf.read_text()).get("features", []))
+
+
 def run(args) -> int:
     from ..cameras import read_cameras_csv
     from ..config import LocalizerConfig
@@ -37,6 +51,7 @@ def run(args) -> int:
     from ..registration import intrinsics_lookup, register_frames
     from ..sources import image_folder_frames
     from ..synth import generate
+    from . import CliError
 
     t_start = time.perf_counter()
     out = Path(args.out)
@@ -48,10 +63,17 @@ def run(args) -> int:
         print(f"      done in {time.perf_counter() - t0:.0f} s", flush=True)
     else:
         print(f"[1/4] reusing the synthetic landmark in {data}", flush=True)
-    if args.fresh or not (map_dir / "manifest.json").is_file():
-        print(f"[2/4] building the map from the daytime photos -> {map_dir}", flush=True)
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    try:
+        cfgs = {m: LocalizerConfig(map_path=str(map_dir), method=m) for m in methods}
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    kinds = sorted({c.feature_kind for c in cfgs.values()} | {"sift"}, key=lambda k: k != "sift")
+    if args.fresh or not _map_has(map_dir, kinds):
+        print(f"[2/4] building the map ({', '.join(kinds)} features) from the daytime photos -> {map_dir}",
+              flush=True)
         build_map(data / "images", map_dir, cameras_csv=data / "cameras.csv", align_csv=data / "cameras.csv",
-                  options=MapBuildOptions(), overwrite=True)
+                  options=MapBuildOptions(features=kinds), overwrite=True)
     else:
         print(f"[2/4] reusing the map in {map_dir}", flush=True)
     lmap = LocalizationMap(map_dir)
@@ -61,12 +83,12 @@ def run(args) -> int:
 
     seq = sorted(p for p in (data / "sequences").iterdir() if p.is_dir())[0]
     gt = read_cameras_csv(seq / "cameras.csv")
-    rows = []
-    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    rows, rows_in_view = [], []
+    in_view = _registrable_frames(seq / "labels.csv")
     print(f"[3/4] registering sequence {seq.name} ({len(gt)} frames at 30 Hz) by day and by night", flush=True)
     for cond, folder in (("day", "images"), ("night", "images_night")):
         for m in methods:
-            loc = Localizer(LocalizerConfig(map_path=str(map_dir), method=m), map=lmap)
+            loc = Localizer(cfgs[m], map=lmap)
             poses = out / f"poses-{seq.name}-{cond}-{m}.csv"
             t0 = time.perf_counter()
             done = [0, 0]
@@ -80,11 +102,17 @@ def run(args) -> int:
                 res_rows = register_frames(loc, image_folder_frames(seq / folder), intrinsics_lookup(gt),
                                            sequence=True, writer=w, on_row=progress)
             pruned = sum(r.status.startswith("pruned") for r in res_rows)
-            s = evaluate(gt, read_poses_csv(poses)).stats()
+            est = read_poses_csv(poses)
+            s = evaluate(gt, est).stats()
             rows.append((f"{cond} {m}", s))
+            rows_in_view.append((f"{cond} {m}", evaluate(gt, est, in_view).stats()))
             print(f"      {cond}/{m}: {s['registered']}/{s['total']} registered ({pruned} pruned as unstable) "
                   f"in {time.perf_counter() - t0:.0f} s -> {poses}", flush=True)
     print("[4/4] errors against the ground truth (unregistered and pruned frames count as failures)\n")
+    print("all frames:")
     print(format_table(rows))
+    print(f"\nthe {len(in_view)} steady frames that see the landmark (the others look away after a head "
+          "turn, or are smeared by it):")
+    print(format_table(rows_in_view))
     print(f"\ndemo finished in {time.perf_counter() - t_start:.0f} s; outputs in {out}/")
     return 0
