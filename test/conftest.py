@@ -29,3 +29,21 @@ def synthetic_scene(tmp_path_factory) -> Path:
     walk_a, walk_b (45 frames at 320x240, one fast head turn each) under sequences/."""
     from egoreg_ros.synth import generate
     return generate(tmp_path_factory.mktemp("synth") / "scene", seed=0, preset="small")
+
+
+@pytest.fixture(scope="session")
+def synthetic_map(synthetic_scene, tmp_path_factory) -> Path:
+    """A SIFT map of the synthetic landmark's daytime photos (``egoreg map build`` with the
+    ground-truth intrinsics held fixed and aligned to the ground truth), built once."""
+    from egoreg_ros.map.build import MapBuildOptions, build_map
+    cams = synthetic_scene / "cameras.csv"
+    return build_map(synthetic_scene / "images", tmp_path_factory.mktemp("synthmap") / "map", cameras_csv=cams,
+                     align_csv=cams, options=MapBuildOptions())
+
+
+def registrable_frames(sequence_dir: Path, min_landmark_fraction: float = 0.3) -> list[str]:
+    """Frames of a synthetic sequence labelled stable whose view the landmark covers enough."""
+    import csv
+    with open(sequence_dir / "labels.csv", newline="") as f:
+        return [r["name"] for r in csv.DictReader(f)
+                if r["unstable"] == "0" and float(r["landmark_fraction"]) >= min_landmark_fraction]

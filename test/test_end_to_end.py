@@ -1,0 +1,85 @@
+"""The whole offline pipeline on the synthetic landmark: map build -> sequence registration
+(pruning + window) -> errors against the exact ground truth.
+
+Thresholds (small preset, 320x240 frames, seed 0), set from measurement with margin:
+by day SIFT registers 33/33 of the steady frames that see the landmark, median camera-centre
+error 0.012 m, worst 0.03 m, worst rotation 0.09 deg -> asserted: >= 90 % registered, median
+< 0.05 m, every pose < 0.25 m and < 1 deg. At night SIFT registers 31/33, median 0.32 m, worst
+1.2 m -> asserted: >= 75 % within 2 m. Frames labelled unstable must mostly be pruned.
+"""
+import numpy as np
+import pytest
+
+from egoreg_ros.cameras import read_cameras_csv
+from egoreg_ros.config import LocalizerConfig
+from egoreg_ros.evaluation import evaluate
+from egoreg_ros.localizer import Localizer
+from egoreg_ros.map.format import LocalizationMap
+from egoreg_ros.registration import intrinsics_lookup, register_frames
+from egoreg_ros.sources import image_folder_frames
+
+from conftest import registrable_frames
+
+
+@pytest.fixture(scope="module")
+def walk_a(synthetic_scene):
+    return synthetic_scene / "sequences" / "walk_a"
+
+
+@pytest.fixture(scope="module")
+def day(synthetic_map, walk_a):
+    return _register(synthetic_map, walk_a, "images")
+
+
+def _register(map_dir, seq, folder, method="sift"):
+    loc = Localizer(LocalizerConfig(map_path=str(map_dir), method=method))
+    gt = read_cameras_csv(seq / "cameras.csv")
+    rows = register_frames(loc, image_folder_frames(seq / folder), intrinsics_lookup(gt), sequence=True)
+    return gt, {r.name: r for r in rows}
+
+
+def test_map_of_the_synthetic_landmark(synthetic_map, synthetic_scene):
+    m = LocalizationMap(synthetic_map)
+    st = m.manifest["stats"]
+    assert st["registered_images"] == st["input_images"] == len(read_cameras_csv(synthetic_scene / "cameras.csv"))
+    assert m.manifest["alignment"]["center_rms_m"] < 0.05      # measured 0.011 m
+    # every database camera of the map is where the ground truth puts it
+    gt = read_cameras_csv(synthetic_scene / "cameras.csv")
+    err = [np.linalg.norm(m.cameras[n].center - gt[n].center) for n in m.cameras]
+    assert max(err) < 0.1
+
+
+def test_synthetic_day_sequence_registers_accurately(day, walk_a):
+    gt, rows = day
+    steady = registrable_frames(walk_a)
+    assert len(steady) >= 25
+    ev = evaluate(gt, rows, steady)
+    s = ev.stats()
+    assert s["registered"] >= 0.9 * len(steady), s
+    assert s["median_pos_m"] < 0.05, s
+    assert max(p for p, _ in ev.registered.values()) < 0.25
+    assert max(r for _, r in ev.registered.values()) < 1.0
+    # covariance present and positive definite for every registered frame
+    for n in ev.registered:
+        assert np.all(np.linalg.eigvalsh(rows[n].covariance) > 0)
+
+
+def test_synthetic_night_sequence_with_sift(synthetic_map, walk_a):
+    gt, rows = _register(synthetic_map, walk_a, "images_night")
+    steady = registrable_frames(walk_a)
+    ev = evaluate(gt, rows, steady)
+    within = sum(p < 2.0 for p, _ in ev.registered.values())
+    assert within >= 0.75 * len(steady), ev.stats()
+
+
+def test_fast_head_turns_are_pruned(day, walk_a):
+    import csv
+    _, rows = day
+    with open(walk_a / "labels.csv", newline="") as f:
+        labels = {r["name"]: int(r["unstable"]) for r in csv.DictReader(f)}
+    unstable = [n for n, u in labels.items() if u]
+    assert unstable, "the sequence has a fast head turn"
+    pruned = [n for n in unstable if rows[n].status.startswith("pruned")]
+    assert len(pruned) >= 0.8 * len(unstable)
+    steady_pruned = [n for n, u in labels.items() if not u and rows[n].status.startswith("pruned")]
+    assert len(steady_pruned) <= 0.2 * (len(labels) - len(unstable))
