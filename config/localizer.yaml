@@ -35,6 +35,9 @@ egoreg_localizer:
     min_inliers: 12
     # PnP RANSAC reprojection threshold (pixels).
     ransac_max_error_px: 8.0
+    # Permutation test: accept a pose only if its inlier ratio is at least this many times the ratio
+    # RANSAC reaches on the same matches randomly re-paired (chance); 0 disables.
+    chance_margin: 2.0
     # Drop unstable frames (fast head turns, blur) before matching.
     pruning_enabled: true
     # Pruning classifier weights (.npz); empty: the shipped default.

@@ -40,6 +40,9 @@ class LocalizerConfig:
     # --- pose
     min_inliers: int = _f(12, "Minimum PnP inliers to accept a pose.")
     ransac_max_error_px: float = _f(8.0, "PnP RANSAC reprojection threshold (pixels).")
+    chance_margin: float = _f(2.0, "Permutation test: accept a pose only if its inlier ratio is at least this many "
+                              "times the ratio RANSAC reaches on the same matches randomly re-paired "
+                              "(chance); 0 disables.")
     # --- egocentric front end
     pruning_enabled: bool = _f(True, "Drop unstable frames (fast head turns, blur) before matching.")
     pruning_model: str = _f("", "Pruning classifier weights (.npz); empty: the shipped default.")

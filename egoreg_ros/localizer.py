@@ -17,7 +17,7 @@ from .config import LocalizerConfig
 from .features import extractor_for_config
 from .map.format import LocalizationMap, MapError
 from .matchers import QueryFrame, matcher_for_config
-from .pose import estimate_absolute_pose
+from .pose import chance_inlier_ratio, estimate_absolute_pose
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +40,7 @@ class PoseResult:
     camera: CameraPose | None = None
     retrieved: list = field(default_factory=list)
     timings: dict = field(default_factory=dict)
+    chance_inlier_ratio: float | None = None  # the permutation test's chance level, when it ran
 
     @property
     def time_s(self) -> float:
@@ -121,8 +122,20 @@ class Localizer:
             return PoseResult(False, f"too few inliers ({est.num_inliers} < {cfg.min_inliers})",
                               num_inliers=est.num_inliers, num_matches=n_matches, retrieved=retrieved,
                               timings=_total(t, t0))
+        chance = None
+        if cfg.chance_margin > 0:
+            t1 = time.perf_counter()
+            chance = chance_inlier_ratio(feats.keypoints[pairs[:, 0]], self.map.xyz(pairs[:, 1]), est.camera,
+                                         cfg.ransac_max_error_px)
+            t["chance_test"] = time.perf_counter() - t1
+            ratio = est.num_inliers / n_matches
+            if ratio < cfg.chance_margin * chance:
+                return PoseResult(False, f"not above chance (inlier ratio {ratio:.3f} < {cfg.chance_margin:g} x "
+                                         f"{chance:.3f} of randomly re-paired matches)",
+                                  num_inliers=est.num_inliers, num_matches=n_matches, retrieved=retrieved,
+                                  timings=_total(t, t0), chance_inlier_ratio=chance)
         return PoseResult(True, "", est.qvec, est.tvec, est.covariance, est.num_inliers, n_matches,
-                          est.camera, retrieved, _total(t, t0))
+                          est.camera, retrieved, _total(t, t0), chance)
 
 
 def _total(t: dict, t0: float) -> dict:

@@ -64,3 +64,27 @@ def estimate_absolute_pose(points2D: np.ndarray, points3D: np.ndarray, camera: C
     cov = res.get("covariance")
     return PoseEstimate(rotmat_to_quat(cfw.rotation.matrix()), np.asarray(cfw.translation, np.float64),
                         None if cov is None else np.asarray(cov, np.float64), mask, used)
+
+
+def chance_inlier_ratio(points2D: np.ndarray, points3D: np.ndarray, camera: CameraPose,
+                        max_error_px: float = 8.0, max_points: int = 2000, seed: int = 0) -> float:
+    """Inlier ratio RANSAC reaches when the same 2D and 3D points are paired at random.
+
+    A permutation test for the pose: with many wrong matches, RANSAC always finds some
+    pose that a dozen of them agree with; a real pose must explain clearly more than the
+    best pose of randomly re-paired correspondences (same points, same spatial spread).
+    At most ``max_points`` pairs are used (the ratio does not depend on their number)."""
+    rng = np.random.default_rng(seed)
+    n = len(points2D)
+    idx = rng.choice(n, size=min(n, max_points), replace=False)
+    p2 = np.asarray(points2D)[idx]
+    p3 = np.asarray(points3D)[idx][rng.permutation(len(idx))]
+    import pycolmap
+    est = pycolmap.AbsolutePoseEstimationOptions()
+    est.ransac.max_error = float(max_error_px)
+    est.ransac.random_seed = int(seed)
+    res = pycolmap.estimate_absolute_pose(np.ascontiguousarray(p2, np.float64) + COLMAP_PIXEL_OFFSET,
+                                          np.ascontiguousarray(p3, np.float64), camera.to_pycolmap(), est)
+    if res is None:
+        return 0.0
+    return float(np.count_nonzero(res["inlier_mask"])) / max(len(idx), 1)

@@ -106,3 +106,28 @@ def test_orientations_fix_rotation_about_a_straight_drive():
     only_centres = estimate_similarity(c_src, c_dst)
     assert alignment_residuals(only_centres, c_src, c_dst)["center_rms_m"] < 0.03  # centres fit (noise level)...
     assert np.degrees(Rotation.from_matrix(only_centres.R.T @ R).magnitude()) > 1.0  # ...orientation does not
+
+
+def test_permutation_test_separates_real_poses_from_chance():
+    """Random 2D-3D pairs: RANSAC still finds a pose that a few agree with, at the chance
+    ratio; real correspondences diluted by 90 % random ones beat chance many times over."""
+    from egoreg_ros.pose import chance_inlier_ratio
+    rng = np.random.default_rng(11)
+    cam = CameraPose("q", 640, 480, 500.0, 500.0, 319.5, 239.5)
+    cam_gt = cam.with_pose(rotmat_to_quat(Rotation.from_euler("y", 10, degrees=True).as_matrix()),
+                           np.array([0.0, 0.0, 8.0]))
+    X = rng.uniform([-4, -3, -1], [4, 3, 1], (1500, 3))
+    uv, _ = cam_gt.project(X)
+    uv += rng.normal(0, 0.7, uv.shape)
+    real = np.zeros(len(X), bool)
+    real[:150] = True
+    uv[~real] = rng.uniform([0, 0], [640, 480], ((~real).sum(), 2))   # 90 % wrong matches
+    est = estimate_absolute_pose(uv, X, cam, max_error_px=8.0)
+    chance = chance_inlier_ratio(uv, X, cam, 8.0)
+    assert est.num_inliers / len(X) > 4 * chance
+    assert np.linalg.norm(cam.with_pose(est.qvec, est.tvec).center - cam_gt.center) < 0.2
+    # all wrong: the best pose is at chance level
+    uv_rand = rng.uniform([0, 0], [640, 480], (1500, 2))
+    est_rand = estimate_absolute_pose(uv_rand, X, cam, max_error_px=8.0)
+    chance_rand = chance_inlier_ratio(uv_rand, X, cam, 8.0)
+    assert est_rand is None or est_rand.num_inliers / 1500 < 2.0 * chance_rand
