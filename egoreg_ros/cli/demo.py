@@ -34,6 +34,17 @@ def _registrable_frames(labels_csv: Path, min_landmark_fraction: float = 0.3) ->
                 if r["unstable"] == "0" and float(r["landmark_fraction"]) >= min_landmark_fraction]
 
 
+def _is_current_synth(data: Path, seed: int) -> bool:
+    """A data set written by this version of the generator with this seed."""
+    import json
+    from ..synth.params import GENERATOR_VERSION
+    try:
+        info = json.loads((data / "scene.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return info.get("version") == GENERATOR_VERSION and info.get("seed") == seed
+
+
 def _map_has(map_dir: Path, kinds: list) -> bool:
     import json
     mf = map_dir / "manifest.json"
@@ -56,7 +67,7 @@ def run(args) -> int:
     t_start = time.perf_counter()
     out = Path(args.out)
     data, map_dir = out / "landmark", out / "map"
-    if args.fresh or not (data / "cameras.csv").is_file():
+    if args.fresh or not _is_current_synth(data, args.seed):
         print(f"[1/4] generating the synthetic landmark (seed {args.seed}) -> {data}", flush=True)
         t0 = time.perf_counter()
         generate(data, seed=args.seed, overwrite=True, **({"frames": args.frames} if args.frames else {}))
