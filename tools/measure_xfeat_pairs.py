@@ -21,7 +21,6 @@ import sys
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -29,34 +28,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from egoreg_ros.features import get_extractor  # noqa: E402
 from egoreg_ros.io_utils import read_gray  # noqa: E402
 from egoreg_ros.matchers import DbImage, QueryFrame, get_matcher  # noqa: E402
-
-
-def point_line_dist(F: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Distances of x2 to the lines F x1 and of x1 to the lines F^T x2 (pixels)."""
-    h1 = np.c_[x1, np.ones(len(x1))]
-    h2 = np.c_[x2, np.ones(len(x2))]
-    l2 = h1 @ F.T            # lines in image 2
-    l1 = h2 @ F              # lines in image 1
-    num = np.abs(np.sum(h2 * l2, axis=1))
-    d2 = num / np.maximum(np.hypot(l2[:, 0], l2[:, 1]), 1e-12)
-    d1 = num / np.maximum(np.hypot(l1[:, 0], l1[:, 1]), 1e-12)
-    return d1, d2
+from egoreg_ros.pair_scoring import fundamental_8point, score_matches  # noqa: E402
 
 
 def score_pair(corrs: np.ndarray, m1: np.ndarray, m2: np.ndarray) -> dict:
-    F_gt, _ = cv2.findFundamentalMat(corrs[:, :2], corrs[:, 2:], cv2.FM_8POINT)
-    out = {"matches": len(m1), "inliers": 0, "ratio": 0.0, "success": False, "f_err": float("inf")}
-    if len(m1):
-        d1, d2 = point_line_dist(F_gt, m1, m2)
-        out["inliers"] = int(np.sum(np.maximum(d1, d2) < 4.0))
-        out["ratio"] = out["inliers"] / len(m1)
-    if len(m1) >= 8:
-        F, _ = cv2.findFundamentalMat(m1, m2, cv2.USAC_MAGSAC, 1.0, 0.999, 10000)
-        if F is not None and F.shape == (3, 3):
-            d1, d2 = point_line_dist(F, corrs[:, :2], corrs[:, 2:])
-            out["f_err"] = float(np.mean(0.5 * (d1 + d2)))
-            out["success"] = out["f_err"] < 10.0
-    return out
+    """The data README's scoring (egoreg_ros.pair_scoring), as this script's dict."""
+    F_gt = fundamental_8point(corrs[:, :2], corrs[:, 2:])
+    s = score_matches(F_gt, np.hstack([m1, m2]), corrs)
+    return {"matches": s.matches, "inliers": s.inliers, "ratio": s.ratio, "success": s.f_success,
+            "f_err": s.f_error}
 
 
 def load_pairs(root: Path) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:

@@ -12,9 +12,12 @@ Two sources, either or both:
   ``images_night/`` (night) is the query, with the K frames before it as its window, and the
   day frame T + ``--offset`` the database image; F_gt comes from the two ground-truth cameras;
   same inlier rule (no F success or oracle: there are no annotated correspondences).
-All methods match the same keypoints (SIFT, ``--max-keypoints`` per image); the embedding
-variants build their graph on all of them, or on the strongest ``--graph-keypoints`` of each
-side (the localizer caps its graphs at 1024 per side for speed).
+Methods match the keypoints of their feature family: SIFT (``--max-keypoints`` per image)
+for ``sift`` and the paper's variants, XFeat (``--xfeat-max-size``) for ``xfeat`` and
+``xfeat_lg``; ``METHOD@xfeat`` runs an embedding variant over XFeat keypoints and descriptors
+(e.g. ``eq4@xfeat``). The embedding variants build their graph on all keypoints, or on the
+strongest ``--graph-keypoints`` of each side (the localizer caps its graphs at 1024 per side
+for speed). The oracle figure is given per feature family.
 """
 from __future__ import annotations
 
@@ -30,11 +33,20 @@ from ..io_utils import InputError, atomic_write_text, read_gray
 from ..pair_scoring import (PairScore, fundamental_8point, fundamental_from_cameras, inlier_mask,
                             list_pairs, load_pair, oracle_count, random_inlier_ratio, score_matches)
 
-log = logging.getLogger(__name__)
-
 from ..matchers.embedding import METHODS as EMBEDDING
 
-METHODS = ("sift",) + EMBEDDING
+log = logging.getLogger(__name__)
+
+METHODS = ("sift",) + EMBEDDING + ("xfeat", "xfeat_lg")
+
+
+def parse_method(spec: str) -> tuple[str, str]:
+    """``METHOD`` or ``METHOD@FEATURES`` (an embedding variant over another feature family)."""
+    name, _, kind = spec.partition("@")
+    if name not in METHODS or (kind and (name not in EMBEDDING or kind not in ("sift", "xfeat"))):
+        raise ValueError(f"unknown method {spec!r}; choose from {', '.join(METHODS)} (embedding variants "
+                         "also as METHOD@xfeat)")
+    return name, kind
 
 
 def register(bsub) -> None:
@@ -45,6 +57,8 @@ def register(bsub) -> None:
     p.add_argument("--video", metavar="DIR", help="sequence folder with images/, images_night/, cameras.csv")
     p.add_argument("--methods", default=",".join(METHODS), help="comma-separated (default: all)")
     p.add_argument("--max-keypoints", type=int, default=4000, help="SIFT keypoints per image (default 4000)")
+    p.add_argument("--xfeat-max-size", type=int, default=1024,
+                   help="XFeat input resolution, longer side (default 1024)")
     p.add_argument("--graph-keypoints", type=int, default=0,
                    help="embedding graph: strongest keypoints per side (default 0: all, the keypoints "
                         "sift matches; the localizer's matcher default is 1024)")
@@ -61,43 +75,64 @@ def register(bsub) -> None:
 
 
 def _matchers(methods, graph_keypoints, window_length, ratio, eig_tol=None):
-    from ..matchers import get_matcher
+    from ..matchers import matcher_class
     out = {}
-    for m in methods:
-        conf = {"ratio": ratio}
-        if m in EMBEDDING:
-            conf.update(max_query_keypoints=graph_keypoints, max_db_keypoints=graph_keypoints,
-                        window_length=window_length)
-            if eig_tol is not None:
-                conf["eig_tol"] = eig_tol
-        out[m] = get_matcher(m, **conf)
+    for spec in methods:
+        name, kind = parse_method(spec)
+        cls = matcher_class(name)
+        conf = {"ratio": ratio, "max_query_keypoints": graph_keypoints, "max_db_keypoints": graph_keypoints,
+                "window_length": window_length, "features": kind or "sift"}
+        if eig_tol is not None:
+            conf["eig_tol"] = eig_tol
+        out[spec] = cls(**{k: v for k, v in conf.items() if k in cls.default_conf})
     return out
+
+
+class FeatureCache:
+    """Features of each image per feature family, extracted once."""
+
+    def __init__(self, sift_max_keypoints: int, xfeat_max_size: int):
+        from ..features import get_extractor
+        self._make = {"sift": lambda: get_extractor("sift", max_keypoints=sift_max_keypoints),
+                      "xfeat": lambda: get_extractor("xfeat", max_image_size=xfeat_max_size)}
+        self._extractors, self._feats = {}, {}
+
+    def get(self, kind: str, key, image):
+        if (kind, key) not in self._feats:
+            if kind not in self._extractors:
+                self._extractors[kind] = self._make[kind]()
+            self._feats[(kind, key)] = self._extractors[kind].extract(image)
+        return self._feats[(kind, key)]
 
 
 def _pixel_matches(pairs, fq, fd) -> np.ndarray:
     return np.hstack([fq.keypoints[pairs[:, 0]], fd.keypoints[pairs[:, 1]]]).astype(np.float64)
 
 
-def run_pairs(root, methods, extractor, graph_keypoints, ratio, eig_tol=None) -> list[dict]:
+def run_pairs(root, methods, features: FeatureCache, graph_keypoints, ratio, eig_tol=None) -> list[dict]:
     from ..matchers import DbImage, QueryFrame
     matchers = _matchers(methods, graph_keypoints, 0, ratio, eig_tol)
+    kinds = sorted({m.feature_kind for m in matchers.values()}, key=lambda k: k != "sift")
     rows = []
     for d in list_pairs(root):
         pr = load_pair(d)
         F_gt = fundamental_8point(pr.corrs[:, :2], pr.corrs[:, 2:])
-        f1, f2 = extractor.extract(pr.image1), extractor.extract(pr.image2)
+        fs = {k: (features.get(k, (d, 1), pr.image1), features.get(k, (d, 2), pr.image2)) for k in kinds}
+        f1, f2 = fs[kinds[0]]
         g1, g2 = (np.argsort(-f.scores, kind="stable")[:graph_keypoints or None] for f in (f1, f2))
         row = {"pair": pr.name, "category": pr.category, "gt": len(pr.corrs),
-               "keypoints": [len(f1), len(f2)], "oracle": oracle_count(pr.corrs, f1.keypoints, f2.keypoints),
+               "keypoints": {k: [len(a), len(b)] for k, (a, b) in fs.items()},
+               "oracle": {k: oracle_count(pr.corrs, a.keypoints, b.keypoints) for k, (a, b) in fs.items()},
                "oracle_graph": oracle_count(pr.corrs, f1.keypoints[g1], f2.keypoints[g2]),
                "chance": random_inlier_ratio(F_gt, f1.keypoints, f2.keypoints),
                "methods": {}}
-        query = QueryFrame(image=pr.image1, features=f1, name=pr.name)
-        db = DbImage(name=pr.name, features=f2, point3D_ids=np.arange(len(f2)), image=pr.image2)
         for m, matcher in matchers.items():
             if matcher.needs_tracks:
                 row["methods"][m] = None           # a pair has no sequence
                 continue
+            f1, f2 = fs[matcher.feature_kind]
+            query = QueryFrame(image=pr.image1, features=f1, name=pr.name)
+            db = DbImage(name=pr.name, features=f2, point3D_ids=np.arange(len(f2)), image=pr.image2)
             t0 = time.perf_counter()
             pairs = matcher.match(query, db)
             s = score_matches(F_gt, _pixel_matches(pairs, f1, f2), pr.corrs)
@@ -110,7 +145,7 @@ def run_pairs(root, methods, extractor, graph_keypoints, ratio, eig_tol=None) ->
     return rows
 
 
-def run_video(root, methods, extractor, graph_keypoints, window_length, offset, step, ratio,
+def run_video(root, methods, features: FeatureCache, graph_keypoints, window_length, offset, step, ratio,
               eig_tol=None) -> list[dict]:
     from ..cameras import read_cameras_csv
     from ..window import tracks_through
@@ -122,25 +157,28 @@ def run_video(root, methods, extractor, graph_keypoints, window_length, offset, 
         if not (root / sub).is_dir():
             raise InputError(f"{root}: no {sub}/ folder")
     matchers = _matchers(methods, graph_keypoints, window_length, ratio, eig_tol)
+    kinds = sorted({m.feature_kind for m in matchers.values()}, key=lambda k: k != "sift")
     rows = []
-    db_cache: dict[str, tuple] = {}
     for cond, sub in (("day", "images"), ("night", "images_night")):
         for t in range(window_length, len(names) - offset, step):
             qn, dn = names[t], names[t + offset]
             img_q = read_gray(root / sub / qn)
-            if dn not in db_cache:
-                img_d = read_gray(root / "images" / dn)
-                db_cache[dn] = (img_d, extractor.extract(img_d))
-            img_d, fd = db_cache[dn]
-            fq = extractor.extract(img_q)
+            img_d = read_gray(root / "images" / dn)
             prev = [read_gray(root / sub / names[t - p]) for p in range(1, window_length + 1)]
-            tracks = tracks_through(list(prev[::-1]) + [img_q], fq.keypoints)
             F_gt = fundamental_from_cameras(cams[qn], cams[dn])
-            query = QueryFrame(image=img_q, features=fq, tracks=tracks, name=qn)
-            db = DbImage(name=dn, features=fd, point3D_ids=np.arange(len(fd)), image=img_d)
-            row = {"pair": f"{qn}->{dn}", "category": cond, "keypoints": [len(fq), len(fd)],
-                   "tracked": int(tracks.valid.sum()), "methods": {}}
+            views = {}
+            for k in kinds:
+                fq, fd = features.get(k, (sub, qn), img_q), features.get(k, ("images", dn), img_d)
+                tracks = tracks_through(list(prev[::-1]) + [img_q], fq.keypoints)
+                views[k] = (QueryFrame(image=img_q, features=fq, tracks=tracks, name=qn),
+                            DbImage(name=dn, features=fd, point3D_ids=np.arange(len(fd)), image=img_d))
+            q0 = views[kinds[0]][0]
+            row = {"pair": f"{qn}->{dn}", "category": cond,
+                   "keypoints": {k: [len(q.features), len(d.features)] for k, (q, d) in views.items()},
+                   "tracked": int(q0.tracks.valid.sum()), "methods": {}}
             for m, matcher in matchers.items():
+                query, db = views[matcher.feature_kind]
+                fq, fd = query.features, db.features
                 t0 = time.perf_counter()
                 pairs = matcher.match(query, db)
                 xy = _pixel_matches(pairs, fq, fd)
@@ -193,7 +231,8 @@ def pairs_table(rows, methods) -> str:
             "|---|---|---|---|" + "---|" * len(methods))
     lines = [head]
     for r in rows:
-        lines.append(f"| {r['pair']} | {r['gt']} | {r['oracle']} / {r['oracle_graph']} | {r['chance']:.3f} | "
+        oracle = " ".join(f"{k} {v}" for k, v in r["oracle"].items())
+        lines.append(f"| {r['pair']} | {r['gt']} | {oracle} / {r['oracle_graph']} | {r['chance']:.3f} | "
                      + " | ".join(_cell(r["methods"].get(m)) for m in methods) + " |")
     lines += [l.replace("| **", "| | | | **", 1) for l in _summary(rows, methods, [
         ("night (WGLBS)", {"WGLBS"}), ("day controls (WGBS, WGABS)", {"WGBS", "WGABS"})])]
@@ -213,25 +252,26 @@ def video_table(rows, methods) -> str:
 
 def run(args) -> int:
     from ..cli import CliError
-    from ..features import get_extractor
     if not args.pairs and not args.video:
         raise CliError("give --pairs DIR and/or --video DIR")
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    bad = [m for m in methods if m not in METHODS]
-    if bad:
-        raise CliError(f"unknown method(s) {bad}; choose from {', '.join(METHODS)}")
-    extractor = get_extractor("sift", max_keypoints=args.max_keypoints)
+    try:
+        for m in methods:
+            parse_method(m)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    features = FeatureCache(args.max_keypoints, args.xfeat_max_size)
     report, results = [], {}
     legend = ("cells: matches / inliers / inlier ratio (+ F: F recovered); summary rows: mean "
               "matches / mean inliers / ratio of the means / F successes; chance ratio: inlier "
               "ratio of random keypoint pairs")
     if args.pairs:
-        rows = run_pairs(args.pairs, methods, extractor, args.graph_keypoints, args.ratio, args.eig_tol)
+        rows = run_pairs(args.pairs, methods, features, args.graph_keypoints, args.ratio, args.eig_tol)
         results["pairs"] = rows
         report += [f"### WxBS pairs ({args.pairs}, graph keypoints per side: {args.graph_keypoints or 'all'})",
                    "", legend, "", pairs_table(rows, methods), ""]
     if args.video:
-        rows = run_video(args.video, methods, extractor, args.graph_keypoints, args.window_length,
+        rows = run_video(args.video, methods, features, args.graph_keypoints, args.window_length,
                          args.offset, args.step, args.ratio, args.eig_tol)
         results["video"] = rows
         report += [f"### Video day/night ({args.video}, db = T+{args.offset}, K = {args.window_length}, "
