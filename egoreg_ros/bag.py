@@ -280,26 +280,10 @@ def frames_from_folder(folder, names: list[str] | None = None, gray: bool = Fals
 
 
 def frames_from_video(path, gray: bool = False) -> Iterator[tuple[str, np.ndarray]]:
-    """(``frame_000000``, image), ... for the frames of a video file (cv2.VideoCapture)."""
-    import cv2
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"video not found: {path}")
-    cap = cv2.VideoCapture(str(path))
-    if not cap.isOpened():
-        raise InputError(f"cannot open video (corrupt or unsupported codec): {path}")
-    try:
-        i = 0
-        while True:
-            ok, img = cap.read()
-            if not ok:
-                break
-            yield f"frame_{i:06d}", (cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if gray else img)
-            i += 1
-        if i == 0:
-            raise InputError(f"no frames could be read from {path}")
-    finally:
-        cap.release()
+    """(``frame_000000``, image), ... for the frames of a video file (``sources.video_frames``)."""
+    from .sources import video_frames
+    for fr in video_frames(path, gray=gray):
+        yield fr.name, fr.image
 
 
 def video_rate(path) -> float:

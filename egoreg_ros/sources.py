@@ -36,14 +36,16 @@ def image_folder_frames(folder, names_file=None, rate_hz: float = 30.0) -> Itera
             yield Frame(n, i / rate_hz, None, str(exc))
 
 
-def video_frames(path) -> Iterator[Frame]:
+def video_frames(path, gray: bool = True) -> Iterator[Frame]:
+    """The frames of a video file (cv2.VideoCapture), named ``frame_000000``, ... and stamped by
+    the video's frame rate; 8-bit grey, or BGR with ``gray=False``."""
     import cv2
     path = Path(path)
     if not path.is_file():
         raise InputError(f"video not found: {path}")
     cap = cv2.VideoCapture(str(path))
     if not cap.isOpened():
-        raise InputError(f"cannot open video (unsupported or corrupt): {path}")
+        raise InputError(f"cannot open video (corrupt or unsupported codec): {path}")
     fps = cap.get(cv2.CAP_PROP_FPS) or 30.0
     i = 0
     try:
@@ -51,8 +53,9 @@ def video_frames(path) -> Iterator[Frame]:
             ok, img = cap.read()
             if not ok:
                 break
-            gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
-            yield Frame(f"{i:06d}", i / fps, gray)
+            if gray and img.ndim == 3:
+                img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+            yield Frame(f"frame_{i:06d}", i / fps, img)
             i += 1
     finally:
         cap.release()

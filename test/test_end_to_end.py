@@ -83,3 +83,50 @@ def test_fast_head_turns_are_pruned(day, walk_a):
     assert len(pruned) >= 0.8 * len(unstable)
     steady_pruned = [n for n, u in labels.items() if not u and rows[n].status.startswith("pruned")]
     assert len(steady_pruned) <= 0.2 * (len(labels) - len(unstable))
+
+
+def _single_camera_csv(seq, path):
+    from egoreg_ros.cameras import write_cameras_csv
+    first = read_cameras_csv(seq / "cameras.csv")["000000.png"]
+    write_cameras_csv(path, [first])      # one row: the rig's calibration, for every frame
+    return path
+
+
+def _check_against_gt(poses_csv, seq, name_of):
+    from egoreg_ros.poses_csv import read_poses_csv
+    gt = read_cameras_csv(seq / "cameras.csv")
+    rows = read_poses_csv(poses_csv)
+    steady = registrable_frames(seq)
+    est = {name_of(n): r for n, r in rows.items()}
+    s = evaluate(gt, est, steady).stats()
+    assert s["registered"] >= 0.8 * len(steady) and s["median_pos_m"] < 0.1, s
+
+
+def test_register_cli_on_a_video_file(synthetic_map, walk_a, tmp_path):
+    import cv2
+    from egoreg_ros.cli import main
+    path = tmp_path / "walk_a.avi"
+    names = sorted(p.name for p in (walk_a / "images").iterdir())
+    first = cv2.imread(str(walk_a / "images" / names[0]))
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, first.shape[1::-1])
+    if not vw.isOpened():
+        pytest.skip("this OpenCV build cannot write MJPG video")
+    for n in names:
+        vw.write(cv2.imread(str(walk_a / "images" / n)))
+    vw.release()
+    out = tmp_path / "poses.csv"
+    assert main(["-q", "register", "--map", str(synthetic_map), "--video", str(path), "--cameras",
+                 str(_single_camera_csv(walk_a, tmp_path / "cam.csv")), "--method", "sift", "--out", str(out)]) == 0
+    _check_against_gt(out, walk_a, lambda n: f"{int(n.split('_')[1]):06d}.png")
+
+
+def test_register_cli_on_a_bag(synthetic_map, walk_a, tmp_path):
+    from egoreg_ros.bag import frames_from_folder, write_bag
+    from egoreg_ros.cli import main
+    bag = write_bag(tmp_path / "walk_a", frames_from_folder(walk_a / "images", gray=True),
+                    cameras=read_cameras_csv(walk_a / "cameras.csv"), encoding="mono8").path
+    out = tmp_path / "poses.csv"
+    # intrinsics from the bag's CameraInfo; frame names from the bag's metadata
+    assert main(["-q", "register", "--map", str(synthetic_map), "--bag", str(bag), "--method", "sift",
+                 "--out", str(out)]) == 0
+    _check_against_gt(out, walk_a, lambda n: n)
