@@ -84,3 +84,18 @@ def test_evaluation_errors_and_recall_by_hand():
     # a listed frame absent from the poses counts as a failure
     s2 = evaluate(gt, {"a": est["a"]}, names=["a", "b"]).stats()
     assert s2["registered"] == 1 and s2["recall_0.25m_2deg"] == pytest.approx(0.5)
+
+
+def test_eval_cli_prints_the_table_and_plots(tmp_path):
+    from egoreg_ros.cameras import write_cameras_csv
+    from egoreg_ros.cli import main
+    R0 = np.eye(3)
+    gt = [_cam(f"f{i}", R0, [i, 0, 0]) for i in range(4)]
+    write_cameras_csv(tmp_path / "gt.csv", gt)
+    with PoseLogWriter(tmp_path / "p.csv") as w:
+        w.write(PoseRow("f0", _cam("f0", R0, [0.1, 0, 0]), True, 50, 0.1, np.eye(6), 60, "ok"))
+        w.write(PoseRow("f1", None, False, status="failed: no 2D-3D matches"))
+    assert main(["eval", "--gt", str(tmp_path / "gt.csv"), str(tmp_path / "p.csv"), "--plot",
+                 str(tmp_path / "c.png"), "--json"]) == 0
+    png = (tmp_path / "c.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000

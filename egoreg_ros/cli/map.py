@@ -22,6 +22,11 @@ def register(sub) -> None:
     b.add_argument("--matching", default="auto", choices=["auto", "exhaustive", "sequential", "retrieval"],
                    help="pair selection: exhaustive up to 100 images, else retrieval-based (auto)")
     b.add_argument("--single-camera", action="store_true", help="all images share one camera (a video)")
+    b.add_argument("--xfeat-matcher", default="xfeat_lg", choices=["xfeat_lg", "xfeat"],
+                   help="matcher of map image pairs whose XFeat matches are triangulated (default xfeat_lg: "
+                        "more points; xfeat: mutual nearest neighbours, several times faster)")
+    b.add_argument("--xfeat-max-size", type=int, default=1024,
+                   help="XFeat input resolution for the map images, longer side (default 1024)")
     b.add_argument("--max-keypoints", type=int, default=4000, help="SIFT keypoints per image (default 4000)")
     b.add_argument("--overwrite", action="store_true", help="replace an existing map (only once the new one is complete)")
     b.add_argument("--seed", type=int, default=0, help="random seed (SfM, vocabulary)")
@@ -38,7 +43,8 @@ def _build(args) -> int:
     from ..map.build import MapBuildOptions, build_map
     feats = [f.strip() for f in args.features.split(",") if f.strip()]
     opts = MapBuildOptions(features=feats, matching=args.matching, single_camera=args.single_camera,
-                           sift_max_keypoints=args.max_keypoints, seed=args.seed)
+                           sift_max_keypoints=args.max_keypoints, seed=args.seed, xfeat_matcher=args.xfeat_matcher,
+                           xfeat_max_size=args.xfeat_max_size)
     path = build_map(args.images, args.out, names_file=args.names_file, cameras_csv=args.cameras,
                      align_csv=args.align, options=opts, overwrite=args.overwrite)
     print(f"map written: {path}")
