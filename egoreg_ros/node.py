@@ -41,31 +41,20 @@ class StartupError(Exception):
 
 
 def default_localizer_factory(config: LocalizerConfig):
-    try:
-        from .localizer import Localizer
-    except ImportError as exc:
-        raise StartupError(f"the registration core is not available ({exc})") from None
+    from .localizer import Localizer
     return Localizer(config)
 
 
 def default_frontend_factory(config: LocalizerConfig):
-    try:
-        from .frontend import FrontEnd
-    except ImportError as exc:
-        raise StartupError(f"the front end (pruning + window) is not available ({exc})") from None
+    from .frontend import FrontEnd
     return FrontEnd(config)
 
 
 def _startup_errors() -> tuple:
     from .cameras import CamerasFileError
     from .io_utils import InputError
-    errs = [StartupError, InputError, CamerasFileError, FileNotFoundError, ValueError]
-    try:
-        from .map.format import MapError
-        errs.append(MapError)
-    except ImportError:
-        pass
-    return tuple(errs)
+    from .map.format import MapError
+    return (StartupError, InputError, CamerasFileError, FileNotFoundError, ValueError, MapError)
 
 
 def _make_node_class():

@@ -136,16 +136,6 @@ def _real_node(args, ros_domain, timeout=60):
                           capture_output=True, text=True, timeout=timeout, cwd=str(H.REPO))
 
 
-def _has_localizer() -> bool:
-    try:
-        import egoreg_ros.localizer  # noqa: F401
-        return True
-    except ImportError:
-        return False
-
-
-@pytest.mark.xfail(not _has_localizer(), strict=False,
-                   reason="egoreg_ros.localizer (the registration core) is not merged into this branch yet")
 def test_missing_map_exits_non_zero_with_a_clear_message(tmp_path, ros_domain):
     missing = tmp_path / "no_such_map"
     r = _real_node(["--ros-args", "--params-file", str(H.REPO / "config" / "localizer.yaml"),
@@ -154,6 +144,15 @@ def test_missing_map_exits_non_zero_with_a_clear_message(tmp_path, ros_domain):
     assert "Traceback" not in r.stderr
     errors = [ln for ln in r.stderr.splitlines() if "error" in ln.lower()]
     assert len(errors) == 1 and errors[0].startswith("egoreg_localizer: error:") and str(missing) in errors[0]
+
+
+def test_damaged_map_exits_non_zero_with_a_clear_message(tmp_path, ros_domain):
+    from mapfactory import Scene
+    m = Scene(seed=2, n_points=300, n_db=3).write_map(tmp_path / "map")
+    (m / "features" / "sift.npz").write_bytes(b"truncated")
+    r = _real_node(["--ros-args", "-p", f"map_path:={m}"], ros_domain)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "egoreg_localizer: error:" in r.stderr and "damaged map" in r.stderr
 
 
 def test_bad_parameters_and_arguments_exit_non_zero_with_a_clear_message(ros_domain):
