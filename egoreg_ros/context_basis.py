@@ -25,7 +25,7 @@ import math
 import cv2
 import numpy as np
 
-from .context import CELLS_PER_ROI, GRID, DenseSift, PcaBasis, load_basis
+from .context import CELLS_PER_ROI, DenseSift, PcaBasis, load_basis
 
 
 def _fractal_noise(rng, h, w, beta):

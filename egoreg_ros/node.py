@@ -250,7 +250,7 @@ def localizer_node_class():
 
 
 def parameters_help() -> str:
-    lines = [f"usage: egoreg-localizer [--ros-args -p NAME:=VALUE ... | --params-file config/localizer.yaml]",
+    lines = ["usage: egoreg-localizer [--ros-args -p NAME:=VALUE ... | --params-file config/localizer.yaml]",
              "", f"ROS 2 node {NODE_NAME}: registers camera frames against a map, publishes ~/pose, ~/path, "
              "/diagnostics.", "", "parameters (default):"]
     for f in fields(LocalizerConfig):

@@ -16,7 +16,7 @@ set): the manifest records this.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
@@ -32,6 +32,7 @@ def default_num_words(num_descriptors: int) -> int:
 @dataclass
 class Vocabulary:
     centroids: np.ndarray  # (W, D) float32
+    _faiss: object = field(default=None, init=False, repr=False, compare=False)  # search index, built once
 
     @property
     def num_words(self) -> int:
@@ -57,19 +58,16 @@ class Vocabulary:
         """Nearest visual word of each descriptor."""
         if len(descriptors) == 0:
             return np.zeros(0, np.int64)
-        import faiss
         index = self._index()
         _, idx = index.search(np.ascontiguousarray(descriptors, dtype=np.float32), 1)
         return idx[:, 0].astype(np.int64)
 
     def _index(self):
-        idx = getattr(self, "_faiss", None)
-        if idx is None:
+        if self._faiss is None:
             import faiss
-            idx = faiss.IndexFlatL2(self.centroids.shape[1])
-            idx.add(self.centroids)
-            self._faiss = idx
-        return idx
+            self._faiss = faiss.IndexFlatL2(self.centroids.shape[1])
+            self._faiss.add(self.centroids)
+        return self._faiss
 
 
 class RetrievalIndex:

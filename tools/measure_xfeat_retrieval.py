@@ -36,7 +36,7 @@ from egoreg_ros.features import get_extractor  # noqa: E402
 from egoreg_ros.io_utils import read_gray  # noqa: E402
 
 
-def build_vocabulary(descs: np.ndarray, k: int, seed: int = 0) -> "faiss.Index":
+def build_vocabulary(descs: np.ndarray, k: int, seed: int = 0) -> "faiss.Index":  # noqa: F821
     import faiss
     km = faiss.Kmeans(descs.shape[1], k, niter=20, seed=seed, spherical=True, verbose=False)
     km.train(np.ascontiguousarray(descs, np.float32))
