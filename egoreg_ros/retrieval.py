@@ -2,8 +2,8 @@
 
 Rank the map's database images by visual-word similarity to a query and keep the top K
 (the paper: K = 25). A flat k-means vocabulary (faiss) over the map's own descriptors,
-tf-idf weighted bag-of-words vectors (L2-normalised), scored by cosine similarity through a
-sparse inverted file (scipy.sparse CSR: images x words). Feature-agnostic: any float
+tf-idf weighted bag-of-words vectors (binary tf against burstiness; L2-normalised), scored
+by cosine similarity through a sparse inverted file (scipy.sparse CSR: images x words). Feature-agnostic: any float
 descriptors (SIFT 128-d, XFeat 64-d).
 
 Why not pycolmap.VisualIndex: in pycolmap 4.2.1 its ``query(options, descriptors, out)``
@@ -25,8 +25,9 @@ log = logging.getLogger(__name__)
 
 
 def default_num_words(num_descriptors: int) -> int:
-    """Vocabulary size: one word per ~100 database descriptors, between 256 and 16384."""
-    return int(np.clip(num_descriptors // 100, 256, 16384))
+    """Vocabulary size: one word per ~30 database descriptors, between 256 and 65536 (larger
+    vocabularies retrieve better, Philbin et al.; k-means time grows with the size)."""
+    return int(np.clip(num_descriptors // 30, 256, 65536))
 
 
 @dataclass
@@ -126,10 +127,12 @@ class RetrievalIndex:
 
 
 def _word_counts(words: np.ndarray, num_words: int) -> sp.csr_matrix:
+    """Which words an image has (presence, not counts: a repeated texture's word must not
+    dominate the vector: intra-image burstiness, Jegou et al. 2009)."""
     if len(words) == 0:
         return sp.csr_matrix((1, num_words), dtype=np.float32)
-    ids, cnt = np.unique(words, return_counts=True)
-    return sp.csr_matrix((cnt.astype(np.float32), (np.zeros_like(ids), ids)), shape=(1, num_words))
+    ids = np.unique(words)
+    return sp.csr_matrix((np.ones(len(ids), np.float32), (np.zeros_like(ids), ids)), shape=(1, num_words))
 
 
 def _tfidf(counts: sp.csr_matrix, idf: np.ndarray) -> sp.csr_matrix:

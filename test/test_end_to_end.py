@@ -130,3 +130,29 @@ def test_register_cli_on_a_bag(synthetic_map, walk_a, tmp_path):
     assert main(["-q", "register", "--map", str(synthetic_map), "--bag", str(bag), "--method", "sift",
                  "--out", str(out)]) == 0
     _check_against_gt(out, walk_a, lambda n: n)
+
+
+def test_retrieval_ranks_the_best_matching_photos_first(synthetic_map, walk_a):
+    """For steady day frames, the photo with the most ground-truth-consistent SIFT matches
+    (ratio test, within 3 px of the GT epipolar line: an oracle independent of retrieval) is
+    among the top 3 retrieved of the 14 (chance: 3/14). Measured: 15 of 17 frames."""
+    from egoreg_ros.features import get_extractor
+    from egoreg_ros.io_utils import read_gray
+    from egoreg_ros.matchers.nearest_neighbor import ratio_test_matches
+    from egoreg_ros.pair_scoring import epipolar_distances, fundamental_from_cameras
+    m = LocalizationMap(synthetic_map)
+    gt = read_cameras_csv(walk_a / "cameras.csv")
+    sift = get_extractor("sift")
+    hits, frames = 0, registrable_frames(walk_a)[::2]
+    for n in frames:
+        fq = sift.extract(read_gray(walk_a / "images" / n))
+        good = []
+        for i, name in enumerate(m.db_names):
+            db = m.db_image(i)
+            mt = ratio_test_matches(fq.descriptors, db.features.descriptors)
+            F = fundamental_from_cameras(gt[n], m.cameras[name])
+            d2, d1 = epipolar_distances(F, fq.keypoints[mt[:, 0]], db.features.keypoints[mt[:, 1]])
+            good.append(int((np.maximum(d1, d2) < 3.0).sum()))
+        top, _ = m.retrieval("sift").query(fq.descriptors, 3)
+        hits += int(np.argmax(good)) in set(top.tolist())
+    assert hits >= 0.7 * len(frames), (hits, len(frames))
