@@ -81,6 +81,9 @@ class Localizer:
             return PoseResult(False, f"too few keypoints ({len(feats)})", timings=_total(t, t0))
         tracks = None
         if self.matcher.needs_tracks and window is not None:
+            if len(window) < 2:
+                return PoseResult(False, f"method {cfg.method} waits for the KLT window: no previous frame yet "
+                                         "(stream start, or the window restarted)", timings=_total(t, t0))
             t1 = time.perf_counter()
             tracks = window.track(feats.keypoints)
             t["tracking"] = time.perf_counter() - t1

@@ -51,7 +51,8 @@ class Vocabulary:
         if len(x) > num_words * max_points_per_word:
             x = x[rng.choice(len(x), num_words * max_points_per_word, replace=False)]
         km = faiss.Kmeans(x.shape[1], num_words, niter=niter, seed=int(seed), verbose=False,
-                          max_points_per_centroid=max_points_per_word, spherical=False)
+                          max_points_per_centroid=max_points_per_word, min_points_per_centroid=1,
+                          spherical=False)
         km.train(x)
         return cls(np.ascontiguousarray(km.centroids, dtype=np.float32))
 

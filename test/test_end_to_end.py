@@ -31,10 +31,10 @@ def day(synthetic_map, walk_a):
     return _register(synthetic_map, walk_a, "images")
 
 
-def _register(map_dir, seq, folder, method="sift"):
+def _register(map_dir, seq, folder, method="sift", names_file=None):
     loc = Localizer(LocalizerConfig(map_path=str(map_dir), method=method))
     gt = read_cameras_csv(seq / "cameras.csv")
-    rows = register_frames(loc, image_folder_frames(seq / folder), intrinsics_lookup(gt), sequence=True)
+    rows = register_frames(loc, image_folder_frames(seq / folder, names_file), intrinsics_lookup(gt), sequence=True)
     return gt, {r.name: r for r in rows}
 
 
@@ -156,3 +156,16 @@ def test_retrieval_ranks_the_best_matching_photos_first(synthetic_map, walk_a):
         top, _ = m.retrieval("sift").query(fq.descriptors, 3)
         hits += int(np.argmax(good)) in set(top.tolist())
     assert hits >= 0.7 * len(frames), (hits, len(frames))
+
+
+def test_sp_temp_on_a_sequence_waits_for_the_window_then_registers(synthetic_map, walk_a, tmp_path):
+    """The full method on a stream (its first 12 frames, steady walking): the first frame (no
+    previous frame yet) gets a row saying it waits for the window, never an exception; the
+    others register (measured: 11/11, median 0.012 m)."""
+    names = sorted(p.name for p in (walk_a / "images").iterdir())[:12]
+    (tmp_path / "first.txt").write_text("\n".join(names) + "\n")
+    gt, rows = _register(synthetic_map, walk_a, "images", method="sp_temp", names_file=tmp_path / "first.txt")
+    first = rows[names[0]]
+    assert not first.registered and "waits for the KLT window" in first.status
+    s = evaluate(gt, rows, names[1:]).stats()
+    assert s["registered"] >= 8 and s["median_pos_m"] < 0.05, s
