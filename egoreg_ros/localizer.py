@@ -128,10 +128,10 @@ class Localizer:
         chance = None
         if cfg.chance_margin > 0:
             t1 = time.perf_counter()
-            chance = chance_inlier_ratio(feats.keypoints[pairs[:, 0]], self.map.xyz(pairs[:, 1]), est.camera,
-                                         cfg.ransac_max_error_px)
-            t["chance_test"] = time.perf_counter() - t1
             ratio = est.num_inliers / n_matches
+            chance = chance_inlier_ratio(feats.keypoints[pairs[:, 0]], self.map.xyz(pairs[:, 1]), est.camera,
+                                         cfg.ransac_max_error_px, decide_at=ratio / cfg.chance_margin)
+            t["chance_test"] = time.perf_counter() - t1
             if ratio < cfg.chance_margin * chance:
                 return PoseResult(False, f"not above chance (inlier ratio {ratio:.3f} < {cfg.chance_margin:g} x "
                                          f"{chance:.3f} of randomly re-paired matches)",

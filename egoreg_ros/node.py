@@ -16,6 +16,17 @@ node with doubles; the defaults are :class:`egoreg_ros.localizer.Localizer` and
 """
 from __future__ import annotations
 
+# ruff: noqa: E402  (imports follow the thread settings below on purpose)
+
+import os
+
+# The registration worker, the front end and the executor share the cores; multi-threaded
+# BLAS inside the worker fights them (sp_temp on 2 cores with another job running: 6.0 s per
+# frame with OpenBLAS's default 2 threads, 1.3 s with 1; docs/BENCHMARKS.md). Read when numpy
+# loads, so set before any import that pulls it in; a value the user exported wins.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 import logging
 import sys
 import threading

@@ -131,3 +131,34 @@ def test_permutation_test_separates_real_poses_from_chance():
     est_rand = estimate_absolute_pose(uv_rand, X, cam, max_error_px=8.0)
     chance_rand = chance_inlier_ratio(uv_rand, X, cam, 8.0)
     assert est_rand is None or est_rand.num_inliers / 1500 < 2.0 * chance_rand
+
+
+def test_ransac_trial_count_is_colmaps_rule():
+    from egoreg_ros.pose import ransac_trials_for
+    # by hand: 3 x log(1 - 0.99999) / log(1 - 0.4^3) = 3 x 174.07 -> 523
+    assert ransac_trials_for(0.4) == 523
+    assert ransac_trials_for(0.5) == int(np.ceil(3 * np.log(1e-5) / np.log(1 - 0.125)))
+    assert ransac_trials_for(0.05) == 10000 and ransac_trials_for(0.0) == 10000   # capped
+    assert ransac_trials_for(1.0) == 1
+
+
+def test_permutation_test_with_bounded_trials_takes_the_same_decision():
+    """The localizer asks only whether chance reaches ratio / margin: with the trials that
+    suffice for that (fewer), the decision is the one the full 10,000 trials give."""
+    from egoreg_ros.pose import chance_inlier_ratio
+    rng = np.random.default_rng(5)
+    cam = CameraPose("q", 640, 480, 500.0, 500.0, 319.5, 239.5)
+    cam_gt = cam.with_pose(np.array([1.0, 0, 0, 0]), np.array([0.0, 0.0, 8.0]))
+    X = rng.uniform([-4, -3, -1], [4, 3, 1], (1500, 3))
+    uv_true, _ = cam_gt.project(X)
+    margin = 2.0
+    for real_fraction in (0.6, 0.2, 0.0):
+        uv = uv_true + rng.normal(0, 0.7, uv_true.shape)
+        wrong = rng.random(len(X)) >= real_fraction
+        uv[wrong] = rng.uniform([0, 0], [640, 480], (wrong.sum(), 2))
+        est = estimate_absolute_pose(uv, X, cam, max_error_px=8.0)
+        ratio = est.num_inliers / len(X) if est is not None else 0.0
+        full = chance_inlier_ratio(uv, X, cam, 8.0)
+        bounded = chance_inlier_ratio(uv, X, cam, 8.0, decide_at=ratio / margin)
+        assert (ratio >= margin * full) == (ratio >= margin * bounded), (real_fraction, ratio, full, bounded)
+        assert (ratio >= margin * full) == (real_fraction > 0)
