@@ -56,7 +56,9 @@ def summarize(run, duration_hint_s: float | None = None) -> dict:
         out.update({"frames_with_ground_truth": len(run.ground_truth),
                     "registered_fraction": round(m["registered_fraction"], 3),
                     "median_position_error_m": round(float(np.median(m["position_m"])), 3) if m["position_m"].size else None,
-                    "median_rotation_error_deg": round(float(np.median(m["rotation_deg"])), 2) if m["rotation_deg"].size else None})
+                    "median_rotation_error_deg": round(float(np.median(m["rotation_deg"])), 2) if m["rotation_deg"].size else None,
+                    "p95_position_error_m": round(float(np.percentile(m["position_m"], 95)), 3) if m["position_m"].size else None,
+                    "poses_over_5m_off": int(np.count_nonzero(m["position_m"] > 5.0))})
     if run.diagnostics:
         out["node_diagnostics"] = run.diagnostics[-1].values
     return out
