@@ -39,7 +39,8 @@ def intrinsics_lookup(cameras: dict | None) -> Callable[[str], CameraPose | None
 def register_frames(localizer: Localizer, frames: Iterable[Frame],
                     intrinsics: Callable[[str], CameraPose | None] | None = None,
                     sequence: bool = False, writer: PoseLogWriter | None = None,
-                    on_row: Callable[[PoseRow, PoseResult | None], None] | None = None) -> list[PoseRow]:
+                    on_row: Callable[[PoseRow, PoseResult | None], None] | None = None,
+                    register_only: set[str] | None = None) -> list[PoseRow]:
     """Register every frame; returns the rows (also written to ``writer`` as they come).
 
     intrinsics: name -> intrinsics (``intrinsics_lookup``); None: the frame's own (a bag's
@@ -47,6 +48,9 @@ def register_frames(localizer: Localizer, frames: Iterable[Frame],
     sequence: the frames are consecutive video frames: the front end prunes unstable ones
     and keeps the K+1 window that the temporal matcher (sp_temp) tracks through. Otherwise
     they are independent photos (no pruning, no window; sp_temp is refused).
+    register_only: register (and give a row to) only the frames of these names; in a sequence
+    the others still pass through the front end, as a camera's frames between two scored ones
+    do (the benchmark protocol scores every second video frame, the window sees them all).
     """
     cfg = localizer.config
     if localizer.needs_tracks and not sequence:
@@ -61,6 +65,13 @@ def register_frames(localizer: Localizer, frames: Iterable[Frame],
     n_ok = 0
     t_start = time.perf_counter()
     for i, fr in enumerate(frames):
+        if register_only is not None and fr.name not in register_only:
+            if frontend is not None:
+                if fr.image is None:
+                    frontend.reset()
+                else:
+                    frontend.push(fr.image, fr.stamp)
+            continue
         row, res = _register_one(localizer, fr, intrinsics, frontend)
         rows.append(row)
         n_ok += row.registered

@@ -25,7 +25,10 @@ Behaviour the paper leaves open, as this module decides it:
   to frame). With ``normalize_contrast`` (default) frames are tracked after a local
   mean/std normalisation (:func:`local_contrast`); on kitti-snippet-1/images_night, of 4000
   keypoints of frame 10, plain LK keeps 449 / 9 / 0 through 1 / 2 / 3 previous frames, LK on
-  normalised frames 1153 / 742 / 623 (222 through 5).
+  normalised frames 1153 / 742 / 623 (222 through 5). The link check runs on the normalised
+  coarse copy too: on raw coarse frames it linked only 7 % of the corners of consecutive
+  night frames (median), so the window restarted at every night frame; normalised, 42 %
+  (day: 71 % raw, 65 % normalised).
 * **Threads**: the window's state is one immutable tuple of frames that every push replaces
   whole, so :meth:`SlidingWindow.snapshot` is O(1) and a worker thread may track against a
   snapshot while the camera thread keeps pushing.
@@ -47,6 +50,7 @@ LINK_LONG_SIDE = 160   # coarse copy for the per-push link check
 LINK_MAX_PROBES = 48
 LINK_MIN_PROBES = 8
 LINK_FB_MAX_ERROR = 0.5  # forward-backward error allowed in the link check, coarse pixels
+LINK_CONTRAST_RADIUS = 3  # local-contrast box radius on the coarse copy (~15 px at full resolution)
 
 
 @dataclass
@@ -181,6 +185,8 @@ class SlidingWindow:
         if gray.ndim != 2 or gray.dtype != np.uint8 or gray.size == 0:
             raise ValueError(f"push expects an 8-bit grey image, got {gray.dtype} {gray.shape}")
         coarse = _downscale(gray, LINK_LONG_SIDE)
+        if self.normalize_contrast:   # the link check must see what the tracks see
+            coarse = local_contrast(coarse, radius=LINK_CONTRAST_RADIUS)
         gray = local_contrast(gray) if self.normalize_contrast else gray.copy()
         gray.setflags(write=False)
         probes = cv2.goodFeaturesToTrack(coarse, LINK_MAX_PROBES, 0.01, max(2.0, max(coarse.shape) / 16))

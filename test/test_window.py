@@ -178,3 +178,20 @@ def test_contrast_normalisation_keeps_tracks_through_brightness_changes():
     expected = kp[good.valid] - np.array([2.0, 1.0]) * 3  # 3 frames back, 2 px/1 px per frame
     assert np.median(np.linalg.norm(good.positions[3, good.valid] - expected, axis=1)) < 0.2
     assert results[False].valid.mean() < 0.5 * good.valid.mean()
+
+
+def test_link_check_sees_the_normalised_frames():
+    """The same brightness-changing sequence with the default link check: the normalising
+    window keeps it as one window (every push links); without normalisation the link check
+    loses it, as it did on night video (docs: kitti night restarted at every frame)."""
+    base = texture(seed=3)
+    frames = [np.clip(shifted(base, 2.0 * k, 1.0 * k).astype(np.float32) * g + o, 0, 255).astype(np.uint8)
+              for k, (g, o) in enumerate([(1.0, 0), (0.55, 30), (1.4, -40), (0.7, 10)])]
+    linked = {}
+    for norm in (True, False):
+        win = SlidingWindow(length=3, normalize_contrast=norm)       # default min_link_fraction
+        linked[norm] = [win.push(f) for f in frames][1:]
+        if norm:
+            assert len(win) == 4
+    assert all(linked[True])
+    assert not all(linked[False])

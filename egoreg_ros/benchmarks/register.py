@@ -33,7 +33,7 @@ def register(sub) -> None:
     p.add_argument("--work", default="bench-work", help="folder for maps and poses (reused between runs)")
     p.add_argument("--rebuild", action="store_true", help="rebuild the map even if one exists")
     p.add_argument("--sequence", action="store_true",
-                   help="register the queries as a sequence (KLT window; implied by sp_temp)")
+                   help="the scene is a video: every frame feeds the front end (pruning, KLT window), the queries are registered (implied by sp_temp)")
     p.add_argument("--pruning", action="store_true", help="enable frame pruning (off: every query is scored)")
     p.add_argument("--max-queries", type=int, default=0, help="register only the first N queries (0: all)")
     p.add_argument("--json", help="also write the results to this JSON file")
@@ -104,8 +104,11 @@ def run(args) -> int:
             out = work / f"{cond}-{m}{'-' + cfg.features if cfg.features else ''}.csv"
             t0 = time.perf_counter()
             with PoseLogWriter(out, overwrite=True) as w:
-                register_frames(loc, image_folder_frames(folder, work / "queries.txt"),
-                                intrinsics_lookup(gt), sequence=sequence, writer=w)
+                # a sequence: every frame of the video feeds the front end (pruning, KLT window),
+                # the queries are registered and scored; photos: the queries only
+                frames = image_folder_frames(folder, None if sequence else work / "queries.txt")
+                register_frames(loc, frames, intrinsics_lookup(gt), sequence=sequence, writer=w,
+                                register_only=set(queries) if sequence else None)
             wall = time.perf_counter() - t0
             est = read_poses_csv(out)
             s = evaluate(gt, est, queries).stats()
