@@ -23,6 +23,9 @@ egoreg_localizer:
     # K: previous frames in the sliding window for the temporal term (window holds K+1 frames;
     # paper: up to 20).
     window_length: 5
+    # Embedding variants: strongest keypoints per side of each frame-database graph (0: all); sets
+    # their time per database image.
+    graph_keypoints: 1024
     # Maximum SIFT keypoints per query frame.
     sift_max_keypoints: 4000
     # Maximum XFeat keypoints per image.

@@ -33,6 +33,8 @@ class LocalizerConfig:
                                   "keypoint scale; paper: 1).")
     window_length: int = _f(5, "K: previous frames in the sliding window for the temporal term "
                             "(window holds K+1 frames; paper: up to 20).")
+    graph_keypoints: int = _f(1024, "Embedding variants: strongest keypoints per side of each frame-database "
+                              "graph (0: all); sets their time per database image.")
     sift_max_keypoints: int = _f(4000, "Maximum SIFT keypoints per query frame.")
     xfeat_max_keypoints: int = _f(4096, "Maximum XFeat keypoints per image.")
     xfeat_max_size: int = _f(640, "Longer image side fed to XFeat (input resolution).")
@@ -83,6 +85,8 @@ class LocalizerConfig:
             raise ValueError(f"unknown method {self.method!r}; choose from {', '.join(METHODS)}")
         if self.features not in ("", "sift", "xfeat"):
             raise ValueError(f"unknown features {self.features!r}")
+        if self.graph_keypoints < 0:
+            raise ValueError("graph_keypoints must be >= 0")
         if self.retrieval_top_k < 1 or self.window_length < 1 or self.embedding_dim < 1:
             raise ValueError("retrieval_top_k, window_length and embedding_dim must be >= 1")
         if not (0.0 < self.ratio <= 1.0):
@@ -113,13 +117,7 @@ class LocalizerConfig:
     @classmethod
     def from_yaml(cls, path, node_name: str = "egoreg_localizer") -> "LocalizerConfig":
         """Read a ROS 2 params file (``node: ros__parameters: {...}``) or a flat mapping."""
-        import yaml
-        data = yaml.safe_load(Path(path).read_text()) or {}
-        for key in (node_name, "/" + node_name, "/**"):
-            if isinstance(data.get(key), dict) and "ros__parameters" in data[key]:
-                data = data[key]["ros__parameters"]
-                break
-        return cls.from_mapping(data)
+        return cls.from_mapping(read_params_file(path, node_name))
 
     @classmethod
     def from_mapping(cls, data: dict) -> "LocalizerConfig":
@@ -170,6 +168,17 @@ def _coerce(f, v):
     if t in (int, str) and (not isinstance(v, t) or isinstance(v, bool)):
         raise ValueError(f"parameter {f.name} must be of type {t.__name__}")
     return v
+
+
+def read_params_file(path, node_name: str = "egoreg_localizer") -> dict:
+    """The parameters a ROS 2 params file gives the node (its ``ros__parameters`` under the
+    node's name, ``/name`` or ``/**``), or the file's flat mapping; names are not checked."""
+    import yaml
+    data = yaml.safe_load(Path(path).read_text()) or {}
+    for key in (node_name, "/" + node_name, "/**"):
+        if isinstance(data.get(key), dict) and "ros__parameters" in data[key]:
+            return dict(data[key]["ros__parameters"])
+    return dict(data)
 
 
 def params_yaml(node_name: str = "egoreg_localizer") -> str:

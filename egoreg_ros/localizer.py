@@ -18,6 +18,7 @@ from .features import extractor_for_config
 from .map.format import LocalizationMap, MapError
 from .matchers import QueryFrame, matcher_for_config
 from .pose import chance_inlier_ratio, estimate_absolute_pose
+from .window import track_strongest
 
 log = logging.getLogger(__name__)
 
@@ -85,7 +86,10 @@ class Localizer:
                 return PoseResult(False, f"method {cfg.method} waits for the KLT window: no previous frame yet "
                                          "(stream start, or the window restarted)", timings=_total(t, t0))
             t1 = time.perf_counter()
-            tracks = window.track(feats.keypoints)
+            cap = int(self.matcher.conf.get("max_query_keypoints", 0) or 0)
+            if cap < int(self.matcher.conf.get("min_tracked", 0)):
+                cap = 0   # the matcher may shorten its window by survivor counts: track all
+            tracks = track_strongest(window, feats.keypoints, feats.scores, cap)
             t["tracking"] = time.perf_counter() - t1
         query = QueryFrame(image=image, features=feats, tracks=tracks, name=name)
         self.matcher.check_query(query)

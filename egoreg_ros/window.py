@@ -224,6 +224,31 @@ class SlidingWindow:
         return self.snapshot().track(keypoints)
 
 
+def track_strongest(window, keypoints, scores, cap: int, first_factor: int = 2) -> Tracks:
+    """Tracks of ``keypoints`` for a consumer that keeps only the ``cap`` highest-scoring
+    keypoints that track through the window (the embedding matcher's graph cap).
+
+    Tracking is per point, so tracking the ``first_factor * cap`` strongest first is enough
+    when at least ``cap`` of them survive: every weaker keypoint would lose to them. Those
+    come back tracked, the rest invalid (NaN). Otherwise every keypoint is tracked. The
+    consumer's choice (strongest ``cap`` valid, ties by index) is then exactly the one full
+    tracking gives; the node saves most of the KLT time (4000 keypoints, cap 512: 1024 tracked).
+    ``window``: a SlidingWindow or WindowSnapshot."""
+    kp = np.asarray(keypoints, dtype=np.float32).reshape(-1, 2)
+    n = kp.shape[0]
+    if cap <= 0 or n <= first_factor * cap:
+        return window.track(kp)
+    first = np.argsort(-np.asarray(scores), kind="stable")[:first_factor * cap]
+    part = window.track(kp[first])
+    if int(part.valid.sum()) < cap:
+        return window.track(kp)
+    positions = np.full((part.positions.shape[0], n, 2), np.nan, np.float32)
+    positions[:, first] = part.positions
+    valid = np.zeros(n, bool)
+    valid[first] = part.valid
+    return Tracks(positions, valid)
+
+
 def tracks_through(frames: list, keypoints, **window_options) -> Tracks:
     """Tracks of ``keypoints`` of the last of ``frames`` (oldest first) back through the others:
     a SlidingWindow over exactly these frames (no link check: the caller says they are one

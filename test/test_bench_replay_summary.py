@@ -34,3 +34,17 @@ def test_no_pose_gives_zero_rate_not_an_error():
     out = summarize(ReplayRun([], {1: (np.zeros(3), Q0)}, [], [], 0, 0, "", ""))
     assert out["poses"] == 0 and out["pose_rate_hz"] == 0.0 and out["latency_median_s"] is None
     assert out["registered_fraction"] == 0.0 and out["poses_over_5m_off"] == 0
+
+
+def test_params_file_gives_only_its_overrides(tmp_path):
+    import pytest
+
+    from egoreg_ros.benchmarks.replay import _params_file
+    from egoreg_ros.cli import CliError
+    from pathlib import Path
+    preset = Path(__file__).resolve().parents[1] / "config" / "localizer_realtime.yaml"
+    assert _params_file(preset) == {"retrieval_top_k": 5, "sift_max_keypoints": 1500, "graph_keypoints": 512}
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("egoreg_localizer:\n  ros__parameters:\n    retrieval_topk: 5\n")
+    with pytest.raises(CliError, match="retrieval_topk"):
+        _params_file(bad)

@@ -43,3 +43,17 @@ def test_the_readme_lists_every_parameter():
 def test_yaml_is_the_generated_one():
     from egoreg_ros.config import params_yaml
     assert YAML.read_text() == params_yaml(), "regenerate: python -m egoreg_ros.config > config/localizer.yaml"
+
+
+def test_realtime_preset_names_only_known_parameters():
+    """config/localizer_realtime.yaml overrides a few fields of the defaults; a typo there would
+    be silently ignored by ROS, so its names are checked against LocalizerConfig."""
+    import yaml
+    from egoreg_ros.config import LocalizerConfig
+    path = YAML.parent / "localizer_realtime.yaml"
+    params = yaml.safe_load(path.read_text())["egoreg_localizer"]["ros__parameters"]
+    known = LocalizerConfig().to_dict()
+    assert params and set(params) <= set(known), set(params) - set(known)
+    cfg = LocalizerConfig.from_yaml(path)
+    assert cfg.retrieval_top_k == params["retrieval_top_k"] < known["retrieval_top_k"]
+    assert cfg.method == known["method"]          # everything else stays the default

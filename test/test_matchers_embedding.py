@@ -158,3 +158,44 @@ def test_sp_temp_with_tracks_from_the_window():
     assert ok.mean() > 0.8
     err = np.linalg.norm(tracks.positions[:, ok] - positions[:, ok], axis=2)
     assert np.median(err) < 0.2
+
+
+def test_graph_keypoints_parameter_caps_both_sides():
+    from egoreg_ros.config import LocalizerConfig
+    from egoreg_ros.matchers import matcher_for_config
+    m = matcher_for_config(LocalizerConfig(method="sp_temp", graph_keypoints=256))
+    assert m.conf["max_query_keypoints"] == 256 and m.conf["max_db_keypoints"] == 256
+    assert matcher_for_config(LocalizerConfig(method="eq4")).conf["max_db_keypoints"] == 1024
+    # an explicit override (egoreg match --graph-keypoints) still wins
+    assert matcher_for_config(LocalizerConfig(method="eq4"), max_query_keypoints=0).conf["max_query_keypoints"] == 0
+
+
+def test_tracking_the_strongest_first_gives_the_same_matches():
+    """The localizer tracks only the 2 x cap strongest keypoints when enough of them survive
+    (window.track_strongest): sp_temp's matches are exactly those of full tracking."""
+    from egoreg_ros.window import SlidingWindow, track_strongest
+    cur, f, _, db_img, H, frames = _sequence_case()
+    win = SlidingWindow(length=len(frames) - 1, min_link_fraction=0.0)
+    for fr in frames:
+        win.push(fr)
+    fd = EXTRACTOR.extract(db_img)
+    db = DbImage("db", fd, np.arange(len(fd)), image=db_img)
+    cap = 128
+    assert len(f) > 2 * cap
+    full = win.track(f.keypoints)
+    part = track_strongest(win, f.keypoints, f.scores, cap)
+    assert part.valid.sum() < full.valid.sum()                    # fewer tracked...
+    np.testing.assert_array_equal(part.positions[:, part.valid], full.positions[:, part.valid])
+    m_full = get_matcher("sp_temp", max_query_keypoints=cap, max_db_keypoints=cap)
+    m_part = get_matcher("sp_temp", max_query_keypoints=cap, max_db_keypoints=cap)
+    a = m_full.match(QueryFrame(cur, f, tracks=full), db)
+    b = m_part.match(QueryFrame(cur, f, tracks=part), db)
+    np.testing.assert_array_equal(a, b)                           # ...the same matches
+    assert len(a) > 20
+    # the strongest cannot be tracked (outside the image): everything is tracked
+    kp = f.keypoints.copy()
+    kp[np.argsort(-f.scores, kind="stable")[:2 * cap]] = -10.0
+    fallback = track_strongest(win, kp, f.scores, cap)
+    full_kp = win.track(kp)
+    np.testing.assert_array_equal(fallback.valid, full_kp.valid)
+    assert fallback.valid.sum() > cap

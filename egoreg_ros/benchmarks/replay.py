@@ -25,6 +25,9 @@ def register(sub) -> None:
     p.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default: 1)")
     p.add_argument("--param", action="append", default=[], metavar="NAME:=VALUE",
                    help="extra node parameter (repeatable), e.g. --param max_registration_rate:=0.0")
+    p.add_argument("--params-file", action="append", default=[], metavar="YAML",
+                   help="node parameters from a ROS 2 params file (repeatable, before --param), "
+                        "e.g. config/localizer_realtime.yaml")
     p.add_argument("--node-script", default=None, help="run this script instead of `python -m egoreg_ros.node`")
     p.add_argument("--json", dest="json_out", default=None, help="also write the figures to this JSON file")
     p.set_defaults(func=run)
@@ -40,6 +43,19 @@ def _parse_params(items) -> dict:
         k, v = it.split(":=", 1)
         out[k] = yaml.safe_load(v)
     return out
+
+
+def _params_file(path) -> dict:
+    """The node's parameters from a params file, checked against LocalizerConfig."""
+    import yaml
+
+    from ..cli import CliError
+    from ..config import LocalizerConfig, read_params_file
+    try:
+        LocalizerConfig.from_yaml(path)               # unknown names or bad values: refused here
+        return read_params_file(path)
+    except (OSError, ValueError, yaml.YAMLError) as exc:
+        raise CliError(f"--params-file {path}: {exc}") from None
 
 
 def summarize(run, duration_hint_s: float | None = None) -> dict:
@@ -67,6 +83,8 @@ def summarize(run, duration_hint_s: float | None = None) -> dict:
 def run(args) -> int:
     from ..replay import allocate_domain_id, run_replay
     params = {"map_path": str(Path(args.map_path).resolve()), "method": args.method}
+    for path in args.params_file:
+        params.update(_params_file(path))
     params.update(_parse_params(args.param))
     r = run_replay(args.bag, params, allocate_domain_id(), node_script=args.node_script, rate=args.rate,
                    restamp=True, startup_timeout=300.0, play_timeout=3600.0, settle_s=3.0)

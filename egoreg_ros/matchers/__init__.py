@@ -34,10 +34,12 @@ def get_matcher(method: str, **conf) -> Matcher:
 def matcher_for_config(cfg, **overrides) -> Matcher:
     """The configured matcher (``cfg.method``). Its options named like a LocalizerConfig field
     take that field's value (ratio, embedding_dim, context_roi_scale, window_length,
-    num_threads); ``features`` is the config's feature family. ``overrides`` apply to the
+    num_threads); ``features`` is the config's feature family, ``graph_keypoints`` sets both
+    graph caps (max_query_keypoints, max_db_keypoints). ``overrides`` apply to the
     options the matcher has and are ignored otherwise."""
     cls = matcher_class(cfg.method)
-    values = {**cfg.to_dict(), "features": cfg.feature_kind}
+    values = {**cfg.to_dict(), "features": cfg.feature_kind,
+              "max_query_keypoints": cfg.graph_keypoints, "max_db_keypoints": cfg.graph_keypoints}
     conf = {k: values[k] for k in cls.default_conf if k in values}
     conf.update({k: v for k, v in overrides.items() if k in cls.default_conf})
     return cls(**conf)
