@@ -33,7 +33,8 @@ def register(sub) -> None:
     p.add_argument("--work", default="bench-work", help="folder for maps and poses (reused between runs)")
     p.add_argument("--rebuild", action="store_true", help="rebuild the map even if one exists")
     p.add_argument("--sequence", action="store_true",
-                   help="the scene is a video: every frame feeds the front end (pruning, KLT window), the queries are registered (implied by sp_temp)")
+                   help="the scene is a video: every frame feeds the front end (pruning, KLT window), "
+                        "the queries are registered (implied by sp_temp)")
     p.add_argument("--pruning", action="store_true", help="enable frame pruning (off: every query is scored)")
     p.add_argument("--max-queries", type=int, default=0, help="register only the first N queries (0: all)")
     p.add_argument("--json", help="also write the results to this JSON file")
