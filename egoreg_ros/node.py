@@ -119,6 +119,11 @@ def _make_node_class():
             self.get_logger().info(
                 f"localizing {self.image_topic} against {cfg.map_path or '(no map path)'} with method "
                 f"{cfg.method}; poses on {self.resolve_topic_name('~/pose')} in frame {cfg.map_frame_id!r}")
+            defaults = LocalizerConfig().to_dict()
+            changed = {k: v for k, v in cfg.to_dict().items() if v != defaults[k] and k not in ("map_path", "method")}
+            if changed:
+                self.get_logger().info("parameters differing from the defaults: "
+                                       + ", ".join(f"{k}={v}" for k, v in sorted(changed.items())))
 
         # ------------------------------------------------------------ parameters
         def _declare_config(self, ParameterDescriptor) -> LocalizerConfig:
