@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Every benchmark whose figures are in docs/BENCHMARKS.md, in one go (hours on 2 cores).
+# Every benchmark whose figures are in docs/BENCHMARKS.md, in one go (about 2.5 hours on 2 cores).
 #   scripts/run_benchmarks.sh [OUT_DIR]      (default: bench-out/; data: $EGOREG_DATA or ../shared/data)
 # Each step writes its printed table to OUT_DIR/<step>.txt (and JSON where the command can).
 set -euo pipefail
@@ -34,14 +34,25 @@ run speed $egoreg -q bench speed --scene "$data/registration/castle-P30" --queri
 for s in 101 102 103; do [ -d "$W/synth$s" ] || $egoreg -q synth --out "$W/synth$s" --seed $s; done
 run pruning $egoreg -q bench pruning --sequences "$W"/synth10{1,2,3}/sequences/walk_a "$W"/synth10{1,2,3}/sequences/walk_b
 run pruning-kitti $egoreg -q pruning eval --sequences "$data/video/kitti-snippet-1"
-# ROS replay (issue 5): pose rate and latency while a 30 Hz recording replays
-$egoreg -q map build --images "$W/synth-seed0/images" --cameras "$W/synth-seed0/cameras.csv" \
-    --align "$W/synth-seed0/cameras.csv" --out "$W/synth-seed0.map" --overwrite
-seq="$W/synth-seed0/sequences/walk_a"
-$egoreg -q bag write --images "$seq/images" --cameras "$seq/cameras.csv" --out "$W/walk_a30" --rate 30 \
-    --encoding mono8 --overwrite
-for m in sift sp_temp; do
-  run "replay-$m" $egoreg -q bench replay --bag "$W/walk_a30" --map "$W/synth-seed0.map" --method $m \
-      --json "$out/replay-$m.json"
+# castle-P30's map with SIFT only (issue 2's build-time target)
+run map-castle-sift $egoreg map build --images "$data/registration/castle-P30/images" \
+    --list "$W/castle-P30-every2/map_images.txt" --cameras "$data/registration/castle-P30/cameras.csv" \
+    --out "$W/castle-sift-only.map" --overwrite
+# ROS replay (issue 5): pose rate and latency while a 20 s, 30 Hz recording replays, day and night,
+# with the paper's settings and with config/localizer_realtime.yaml
+[ -d "$W/synth-long" ] || $egoreg -q synth --out "$W/synth-long" --seed 0 --frames 600 --sequences 1
+[ -d "$W/synth-long.map" ] || $egoreg -q map build --images "$W/synth-long/images" --cameras "$W/synth-long/cameras.csv" \
+    --align "$W/synth-long/cameras.csv" --out "$W/synth-long.map"
+seq="$W/synth-long/sequences/walk_a"
+for cond in day night; do
+  folder=images; [ $cond = night ] && folder=images_night
+  [ -d "$W/long30-$cond" ] || $egoreg -q bag write --images "$seq/$folder" --cameras "$seq/cameras.csv" \
+      --out "$W/long30-$cond" --rate 30 --encoding mono8
+  for m in sift sp_temp; do
+    run "replay-$cond-$m" $egoreg -q bench replay --bag "$W/long30-$cond" --map "$W/synth-long.map" --method $m \
+        --json "$out/replay-$cond-$m.json"
+    run "replay-$cond-$m-rt" $egoreg -q bench replay --bag "$W/long30-$cond" --map "$W/synth-long.map" --method $m \
+        --params-file "$here/config/localizer_realtime.yaml" --json "$out/replay-$cond-$m-rt.json"
+  done
 done
 echo "[bench] done: $out"
