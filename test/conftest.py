@@ -41,6 +41,20 @@ def synthetic_map(synthetic_scene, tmp_path_factory) -> Path:
                      align_csv=cams, options=MapBuildOptions())
 
 
+@pytest.fixture(scope="session")
+def synthetic_xfeat_map(synthetic_scene, tmp_path_factory) -> Path:
+    """A SIFT + XFeat map of the synthetic landmark (``egoreg map build --features sift,xfeat``,
+    XFeat at 640 px matched by mutual nearest neighbours), built once."""
+    pytest.importorskip("torch")
+    from egoreg_ros.cli import main
+    cams = synthetic_scene / "cameras.csv"
+    out = tmp_path_factory.mktemp("xmap") / "m"
+    assert main(["-q", "map", "build", "--images", str(synthetic_scene / "images"), "--cameras", str(cams),
+                 "--align", str(cams), "--features", "sift,xfeat", "--xfeat-matcher", "xfeat",
+                 "--xfeat-max-size", "640", "--out", str(out)]) == 0
+    return out
+
+
 def registrable_frames(sequence_dir: Path, min_landmark_fraction: float = 0.3) -> list[str]:
     """Frames of a synthetic sequence labelled stable whose view the landmark covers enough."""
     import csv

@@ -19,6 +19,12 @@ from egoreg_ros.replay import allocate_domain_id, match_ground_truth, run_replay
 
 pytest.importorskip("rclpy")
 
+# the full method by day and XFeat at night through the node (measured, 2 runs each: sp_temp
+# 5 poses, median 0.015 m, worst 0.034 m; xfeat at 320x240 night 3 poses, median 0.48-0.53 m,
+# worst 2.4 m): counts about half the measured ones, medians 3x the measured
+SP_TEMP_MIN_POSES, SP_TEMP_MAX_MEDIAN_M = 3, 0.05
+XFEAT_MIN_POSES, XFEAT_MAX_MEDIAN_M = 2, 1.5
+
 
 @pytest.fixture(scope="module")
 def bags(synthetic_scene, tmp_path_factory):
@@ -30,8 +36,8 @@ def bags(synthetic_scene, tmp_path_factory):
             for cond, folder in (("day", "images"), ("night", "images_night"))}
 
 
-def _replay(bag, map_dir):
-    run = run_replay(bag, {"map_path": str(map_dir), "method": "sift", "max_registration_rate": 0.0},
+def _replay(bag, map_dir, method="sift"):
+    run = run_replay(bag, {"map_path": str(map_dir), "method": method, "max_registration_rate": 0.0},
                      allocate_domain_id(), rate=0.5)
     assert run.node_rc == 0 and run.play_rc == 0, run.node_log
     return run, match_ground_truth(run.poses, run.ground_truth)
@@ -58,3 +64,19 @@ def test_night_replay_localizes_against_the_day_map(bags, synthetic_map):
     assert len(err["position_m"]) >= 6, run.counters()
     assert np.mean(err["position_m"] < 2.0) >= 0.9
     assert np.median(err["position_m"]) < 1.0
+
+
+def test_full_method_replay_by_day(bags, synthetic_map):
+    """sp_temp through the node: the KLT window is kept on the executor thread, tracked from
+    the worker."""
+    run, err = _replay(bags["day"], synthetic_map, method="sp_temp")
+    assert err["unmatched"] == 0
+    assert len(err["position_m"]) >= SP_TEMP_MIN_POSES, (run.counters(), run.node_log[-2000:])
+    assert np.median(err["position_m"]) < SP_TEMP_MAX_MEDIAN_M
+
+
+def test_xfeat_replay_at_night(bags, synthetic_xfeat_map):
+    run, err = _replay(bags["night"], synthetic_xfeat_map, method="xfeat")
+    assert err["unmatched"] == 0
+    assert len(err["position_m"]) >= XFEAT_MIN_POSES, (run.counters(), run.node_log[-2000:])
+    assert np.median(err["position_m"]) < XFEAT_MAX_MEDIAN_M

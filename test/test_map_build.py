@@ -41,14 +41,8 @@ def test_pair_selection_modes_reconstruct_the_landmark(synthetic_scene, tmp_path
 
 
 @pytest.fixture(scope="module")
-def xfeat_map(synthetic_scene, tmp_path_factory):
-    pytest.importorskip("torch")
-    cams = synthetic_scene / "cameras.csv"
-    out = tmp_path_factory.mktemp("xmap") / "m"
-    assert main(["-q", "map", "build", "--images", str(synthetic_scene / "images"), "--cameras", str(cams),
-                 "--align", str(cams), "--features", "sift,xfeat", "--xfeat-matcher", "xfeat",
-                 "--xfeat-max-size", "640", "--out", str(out)]) == 0
-    return out
+def xfeat_map(synthetic_xfeat_map):
+    return synthetic_xfeat_map
 
 
 def test_xfeat_keypoints_get_3d_points_on_the_landmark(xfeat_map, synthetic_scene):
