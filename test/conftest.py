@@ -28,7 +28,9 @@ def synthetic_scene(tmp_path_factory) -> Path:
     test session: photos in images/ and images_night/ with cameras.csv, and two sequences
     walk_a, walk_b (45 frames at 320x240, one fast head turn each) under sequences/."""
     from egoreg_ros.synth import generate
-    return generate(tmp_path_factory.mktemp("synth") / "scene", seed=0, preset="small")
+    # one process: by the time a test asks for it, this process may host DDS participants and
+    # torch's OpenMP threads, native threads that a forked rendering worker does not survive
+    return generate(tmp_path_factory.mktemp("synth") / "scene", seed=0, preset="small", workers=1)
 
 
 @pytest.fixture(scope="session")

@@ -522,3 +522,31 @@ def _check_coverage(planes, gt, labels):
         assert abs(frac - mask.mean()) < 0.05, (r["name"], frac, mask.mean())
         fracs.append(frac)
     return fracs
+
+
+_PARENT_PID = None
+
+
+def _job_that_kills_its_worker(j):
+    import os
+    if os.getpid() != _PARENT_PID and j[1] == 2:
+        os._exit(1)                          # the worker dies on job 2
+    return j[1] * 10
+
+
+def test_a_dying_render_worker_does_not_hang_the_generator(monkeypatch, caplog):
+    """A forked worker that dies (native threads that do not survive fork can do that) used
+    to leave multiprocessing.Pool waiting forever; now the rest runs in-process."""
+    import os
+    import threading
+
+    from egoreg_ros.synth import dataset
+    if threading.active_count() != 1 or "fork" not in dataset.mp.get_all_start_methods():
+        pytest.skip("the fork pool is only used from a single-threaded process")
+    global _PARENT_PID
+    _PARENT_PID = os.getpid()
+    monkeypatch.setattr(dataset, "_run_job", _job_that_kills_its_worker)
+    jobs = [("photo", k) for k in range(6)]
+    with caplog.at_level("WARNING"):
+        assert list(dataset._run_all(jobs, workers=2)) == [0, 10, 20, 30, 40, 50]
+    assert "died" in caplog.text

@@ -199,17 +199,27 @@ def _run_all(jobs: list, workers: int):
     OpenCV's thread pool does not survive fork (a child touching it can hang), so it is
     stopped before forking (one thread per process, one process per core) and restored.
     Forking while other Python threads run (a ROS executor, say) could copy a held lock
-    into the children: then the jobs run in-process instead."""
+    into the children: then the jobs run in-process instead. Native threads that Python does
+    not see (a DDS participant, OpenMP) can still make a forked worker die; the pool then
+    reports itself broken (a multiprocessing.Pool would wait forever for the lost job) and the
+    remaining jobs run in-process, with a warning. The output is the same either way."""
+    done = 0
     if workers > 1 and "fork" in mp.get_all_start_methods() and threading.active_count() == 1:
+        from concurrent.futures import ProcessPoolExecutor
+        from concurrent.futures.process import BrokenProcessPool
         threads = cv2.getNumThreads()
         cv2.setNumThreads(1)
         try:
-            with mp.get_context("fork").Pool(workers) as pool:
-                yield from pool.imap(_run_job, jobs, chunksize=1)
+            with ProcessPoolExecutor(workers, mp_context=mp.get_context("fork")) as pool:
+                for result in pool.map(_run_job, jobs, chunksize=1):
+                    yield result
+                    done += 1
+        except BrokenProcessPool as exc:
+            log.warning("a rendering process died (%s); rendering the remaining %d job(s) in this process",
+                        exc, len(jobs) - done)
         finally:
             cv2.setNumThreads(threads)
-    else:
-        yield from map(_run_job, jobs)
+    yield from map(_run_job, jobs[done:])
 
 
 # ---------------------------------------------------------------- the data set
