@@ -37,11 +37,30 @@ DIAG_WAIT_S = 1.2   # a little over one diagnostics period, so the final counter
 _used_domains: set[int] = set()
 
 
+def domain_id_range() -> tuple[int, int]:
+    """The ROS_DOMAIN_IDs replays may use: 1..200, or ``EGOREG_DOMAIN_IDS=LO-HI`` (for test runs
+    that share a machine with other runs: give each its own range)."""
+    text = os.environ.get("EGOREG_DOMAIN_IDS", "").strip()
+    if not text:
+        return 1, 200
+    try:
+        lo, hi = (int(v) for v in text.split("-"))
+    except ValueError:
+        raise ValueError(f"EGOREG_DOMAIN_IDS must be LO-HI (e.g. 100-150), got {text!r}") from None
+    if not 0 <= lo <= hi <= 232:
+        raise ValueError(f"EGOREG_DOMAIN_IDS {text!r} is not a range within 0..232")
+    return lo, hi
+
+
 def allocate_domain_id() -> int:
-    """A ROS_DOMAIN_ID in 1..200 not used before by this process (random: parallel workers differ)."""
+    """A ROS_DOMAIN_ID in :func:`domain_id_range` not used before by this process (random:
+    parallel workers differ)."""
     rng = random.Random(os.getpid() * 7919 + time.monotonic_ns())
+    lo, hi = domain_id_range()
+    if len(_used_domains) > hi - lo:
+        raise RuntimeError(f"every ROS_DOMAIN_ID in {lo}..{hi} is used by this process")
     while True:
-        d = rng.randint(1, 200)
+        d = rng.randint(lo, hi)
         if d not in _used_domains:
             _used_domains.add(d)
             return d

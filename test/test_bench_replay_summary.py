@@ -48,3 +48,17 @@ def test_params_file_gives_only_its_overrides(tmp_path):
     bad.write_text("egoreg_localizer:\n  ros__parameters:\n    retrieval_topk: 5\n")
     with pytest.raises(CliError, match="retrieval_topk"):
         _params_file(bad)
+
+
+def test_domain_id_range_from_environment(monkeypatch):
+    from egoreg_ros import replay
+    monkeypatch.setattr(replay, "_used_domains", set())
+    monkeypatch.setenv("EGOREG_DOMAIN_IDS", "150-152")
+    got = {replay.allocate_domain_id() for _ in range(3)}
+    assert got == {150, 151, 152}
+    import pytest
+    with pytest.raises(RuntimeError, match="every ROS_DOMAIN_ID in 150..152"):
+        replay.allocate_domain_id()
+    monkeypatch.setenv("EGOREG_DOMAIN_IDS", "9-x")
+    with pytest.raises(ValueError, match="LO-HI"):
+        replay.domain_id_range()
