@@ -46,8 +46,8 @@ setup(
     entry_points={
         "console_scripts": [
             "egoreg = egoreg_ros.cli:main",
-            "egoreg-localizer = egoreg_ros.node:main",
-            "localizer = egoreg_ros.node:main",
+            "egoreg-localizer = egoreg_ros.ros.node:main",
+            "localizer = egoreg_ros.ros.node:main",
         ],
     },
 )

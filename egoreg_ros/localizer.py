@@ -12,13 +12,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .cameras import CameraPose
+from .geometry import CameraPose
 from .config import LocalizerConfig
 from .features import extractor_for_config
 from .map.format import LocalizationMap, MapError
 from .matchers import QueryFrame, matcher_for_config
-from .pose import chance_inlier_ratio, estimate_absolute_pose
-from .window import track_strongest
+from .pose.pnp import chance_inlier_ratio, estimate_absolute_pose
+from .frontend.window import track_strongest
 
 log = logging.getLogger(__name__)
 

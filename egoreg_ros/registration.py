@@ -9,11 +9,11 @@ import time
 from dataclasses import replace
 from typing import Callable, Iterable
 
-from .cameras import CameraPose
+from .geometry import CameraPose
 from .localizer import Localizer, PoseResult
 from .matchers import SequenceRequiredError
-from .poses_csv import PoseLogWriter, PoseRow
-from .sources import Frame
+from .io.poses import PoseLogWriter, PoseRow
+from .io.sources import Frame
 
 log = logging.getLogger(__name__)
 
@@ -59,7 +59,7 @@ def register_frames(localizer: Localizer, frames: Iterable[Frame],
             "keypoints through the previous frames): give a video, a bag, or --sequence for an image folder")
     frontend = None
     if sequence:
-        from .frontend import FrontEnd
+        from .frontend.front_end import FrontEnd
         frontend = FrontEnd(cfg)
     rows = []
     n_ok = 0

@@ -1,11 +1,11 @@
 """Labelled synthetic frames for the front-end tests: a street rendered by
-egoreg_ros.pruning_data with a chosen yaw-rate profile (labels by construction)."""
+egoreg_ros.synth.street with a chosen yaw-rate profile (labels by construction)."""
 from __future__ import annotations
 
 import numpy as np
 
-from egoreg_ros import pruning as P
-from egoreg_ros.pruning_data import SUBSTEPS_PER_FRAME, StreetCamera, procedural_texture, render_frames
+from egoreg_ros.frontend import pruning as P
+from egoreg_ros.synth.street import SUBSTEPS_PER_FRAME, StreetCamera, procedural_texture, render_frames
 
 
 def street(seed: int, width: int = 320, height: int = 240) -> StreetCamera:

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from egoreg_ros.cameras import CameraPose, rotmat_to_quat
+from egoreg_ros.geometry import CameraPose, rotmat_to_quat
 from egoreg_ros.features.base import Features
 from egoreg_ros.map.format import MapWriter
-from egoreg_ros.retrieval import RetrievalIndex, Vocabulary
+from egoreg_ros.retrieval.visual_words import RetrievalIndex, Vocabulary
 
 W, H, F = 640, 480, 500.0
 

@@ -1,4 +1,4 @@
-"""Test-side helpers for the DDS tests: the package's replay harness (egoreg_ros.replay) plus the
+"""Test-side helpers for the DDS tests: the package's replay harness (egoreg_ros.ros.harness) plus the
 test doubles' node script and frames that carry their index (for fake_localizer_node.py)."""
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from egoreg_ros.replay import (NODE_NAME, PoseCollector, ReplayRun, RosProcess, allocate_domain_id,  # noqa: F401
-                               match_ground_truth, ros_env, run_replay, start_bag_play, start_node)
+from egoreg_ros.ros.harness import (NODE_NAME, PoseCollector, ReplayRun, RosProcess, allocate_domain_id,
+    match_ground_truth, ros_env, run_replay, start_bag_play, start_node)
 
 REPO = Path(__file__).resolve().parents[1]
 FAKE_NODE = str(Path(__file__).resolve().parent / "fake_localizer_node.py")

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from egoreg_ros.assignment import assign, embedding_distances, hungarian, ratio_filter
+from egoreg_ros.matchers.embedding.assignment import assign, embedding_distances, hungarian, ratio_filter
 
 
 def test_hungarian_is_one_to_one_and_optimal_when_all_pairs_are_candidates():

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from egoreg_ros.bag import (BagError, BagWriter, bag_topics, frames_from_folder, frames_from_video,
-                            iter_bag_frames, iter_bag_ground_truth, write_bag)
-from egoreg_ros.cameras import CameraPose, read_cameras_csv, write_cameras_csv
+from egoreg_ros.io.bag import (BagError, BagWriter, bag_topics, frames_from_folder, frames_from_video,
+    iter_bag_frames, iter_bag_ground_truth, write_bag)
+from egoreg_ros.geometry import CameraPose, read_cameras_csv, write_cameras_csv
 
 REPO = Path(__file__).resolve().parents[1]
 W, H = 80, 60

@@ -14,9 +14,9 @@ pytest.importorskip("rclpy")
 
 import ros_harness as H  # noqa: E402
 
-from egoreg_ros.bag import write_bag  # noqa: E402
-from egoreg_ros.bag_player import shift_stamp  # noqa: E402
-from egoreg_ros.cameras import CameraPose  # noqa: E402
+from egoreg_ros.io.bag import write_bag  # noqa: E402
+from egoreg_ros.ros.player import shift_stamp  # noqa: E402
+from egoreg_ros.geometry import CameraPose  # noqa: E402
 
 
 class ImageListener:

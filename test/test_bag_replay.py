@@ -13,9 +13,9 @@ are half the measured ones; the accuracy bounds are 5x the measured worst.
 import numpy as np
 import pytest
 
-from egoreg_ros.bag import frames_from_folder, write_bag
-from egoreg_ros.cameras import read_cameras_csv
-from egoreg_ros.replay import allocate_domain_id, match_ground_truth, run_replay
+from egoreg_ros.io.bag import frames_from_folder, write_bag
+from egoreg_ros.geometry import read_cameras_csv
+from egoreg_ros.ros.harness import allocate_domain_id, match_ground_truth, run_replay
 
 pytest.importorskip("rclpy")
 

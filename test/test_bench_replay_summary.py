@@ -3,7 +3,7 @@ the first and the last pose, latency stamp -> reception, errors against the grou
 import numpy as np
 
 from egoreg_ros.benchmarks.replay import summarize
-from egoreg_ros.replay import ReceivedDiagnostics, ReceivedPose, ReplayRun
+from egoreg_ros.ros.harness import ReceivedDiagnostics, ReceivedPose, ReplayRun
 
 Q0 = np.array([1.0, 0.0, 0.0, 0.0])
 
@@ -51,7 +51,7 @@ def test_params_file_gives_only_its_overrides(tmp_path):
 
 
 def test_domain_id_range_from_environment(monkeypatch):
-    from egoreg_ros import replay
+    from egoreg_ros.ros import harness as replay
     monkeypatch.setattr(replay, "_used_domains", set())
     monkeypatch.setenv("EGOREG_DOMAIN_IDS", "150-152")
     got = {replay.allocate_domain_id() for _ in range(3)}

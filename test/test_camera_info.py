@@ -5,8 +5,8 @@ import cv2
 import numpy as np
 import pytest
 
-from egoreg_ros.camera_info import (CameraInfoError, Undistorter, camera_info_fields, intrinsics_from_camera_info)
-from egoreg_ros.cameras import CameraPose
+from egoreg_ros.io.camera_info import CameraInfoError, Undistorter, camera_info_fields, intrinsics_from_camera_info
+from egoreg_ros.geometry import CameraPose
 
 K9 = [300.0, 0.0, 159.5, 0.0, 310.0, 119.5, 0.0, 0.0, 1.0]
 

@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
-from egoreg_ros.poses_csv import read_poses_csv
+from egoreg_ros.io.poses import read_poses_csv
 
 from mapfactory import Scene
 

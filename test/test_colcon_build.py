@@ -55,6 +55,6 @@ def test_colcon_build_gives_the_ros2_run_layout(tmp_path):
                        env=run_env, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert "egoreg_localizer" in r.stdout and "map_path" in r.stdout
-    r = subprocess.run([sys.executable, "-c", "import egoreg_ros.node as n; print(n.__file__)"],
+    r = subprocess.run([sys.executable, "-c", "import egoreg_ros.ros.node as n; print(n.__file__)"],
                        capture_output=True, text=True, timeout=120, env=run_env, cwd=tmp_path)
     assert r.stdout.strip().startswith(str(site))

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from egoreg_ros import context as ctx
-from egoreg_ros.context_basis import fit_basis, synthetic_image
+from egoreg_ros.features import context as ctx
+from egoreg_ros.features.context_basis import fit_basis, synthetic_image
 
 
 def _random_spd(rng, d, n=1):
@@ -158,7 +158,7 @@ def test_basis_fit_is_deterministic():
     b = fit_basis(dim=8, n_images=4, per_image=50, seed=3)
     np.testing.assert_array_equal(a.components, b.components)
     # whitening: projected training-like samples have unit variance per component
-    from egoreg_ros.context_basis import sample_dense_descriptors
+    from egoreg_ros.features.context_basis import sample_dense_descriptors
     x = sample_dense_descriptors(4, 50, seed=3)
     A, off = a.projection()
     y = x.astype(np.float32) @ A - off

@@ -5,7 +5,7 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 
-from egoreg_ros import embedding as emb
+from egoreg_ros.matchers.embedding import laplacian as emb
 
 
 def _blocks(W_qd, W_qq=None):
@@ -155,7 +155,7 @@ def test_components_are_embedded_separately_and_never_matched_across():
     assert len(e.eigenvalues) == 2
     assert set(e.comp_q[:30]) == set(e.comp_d[:30]) and set(e.comp_q[30:]) == set(e.comp_d[30:])
     assert e.comp_q[0] != e.comp_q[30]
-    from egoreg_ros.assignment import embedding_distances
+    from egoreg_ros.matchers.embedding.assignment import embedding_distances
     dist = embedding_distances(e.zq, e.zd, e.comp_q, e.comp_d)
     assert np.isinf(dist[:30, 30:]).all() and np.isinf(dist[30:, :30]).all()
     assert np.isfinite(dist[:30, :30]).all()

@@ -10,13 +10,13 @@ error 0.012 m, worst 0.03 m, worst rotation 0.09 deg -> asserted: >= 90 % regist
 import numpy as np
 import pytest
 
-from egoreg_ros.cameras import read_cameras_csv
+from egoreg_ros.geometry import read_cameras_csv
 from egoreg_ros.config import LocalizerConfig
-from egoreg_ros.evaluation import evaluate
+from egoreg_ros.eval.accuracy import evaluate
 from egoreg_ros.localizer import Localizer
 from egoreg_ros.map.format import LocalizationMap
 from egoreg_ros.registration import intrinsics_lookup, register_frames
-from egoreg_ros.sources import image_folder_frames
+from egoreg_ros.io.sources import image_folder_frames
 
 from conftest import registrable_frames
 
@@ -86,14 +86,14 @@ def test_fast_head_turns_are_pruned(day, walk_a):
 
 
 def _single_camera_csv(seq, path):
-    from egoreg_ros.cameras import write_cameras_csv
+    from egoreg_ros.geometry import write_cameras_csv
     first = read_cameras_csv(seq / "cameras.csv")["000000.png"]
     write_cameras_csv(path, [first])      # one row: the rig's calibration, for every frame
     return path
 
 
 def _check_against_gt(poses_csv, seq, name_of):
-    from egoreg_ros.poses_csv import read_poses_csv
+    from egoreg_ros.io.poses import read_poses_csv
     gt = read_cameras_csv(seq / "cameras.csv")
     rows = read_poses_csv(poses_csv)
     steady = registrable_frames(seq)
@@ -121,7 +121,7 @@ def test_register_cli_on_a_video_file(synthetic_map, walk_a, tmp_path):
 
 
 def test_register_cli_on_a_bag(synthetic_map, walk_a, tmp_path):
-    from egoreg_ros.bag import frames_from_folder, write_bag
+    from egoreg_ros.io.bag import frames_from_folder, write_bag
     from egoreg_ros.cli import main
     bag = write_bag(tmp_path / "walk_a", frames_from_folder(walk_a / "images", gray=True),
                     cameras=read_cameras_csv(walk_a / "cameras.csv"), encoding="mono8").path
@@ -137,9 +137,9 @@ def test_retrieval_ranks_the_best_matching_photos_first(synthetic_map, walk_a):
     (ratio test, within 3 px of the GT epipolar line: an oracle independent of retrieval) is
     among the top 3 retrieved of the 14 (chance: 3/14). Measured: 15 of 17 frames."""
     from egoreg_ros.features import get_extractor
-    from egoreg_ros.io_utils import read_gray
+    from egoreg_ros.io.files import read_gray
     from egoreg_ros.matchers.nearest_neighbor import ratio_test_matches
-    from egoreg_ros.pair_scoring import epipolar_distances, fundamental_from_cameras
+    from egoreg_ros.eval.pairs import epipolar_distances, fundamental_from_cameras
     m = LocalizationMap(synthetic_map)
     gt = read_cameras_csv(walk_a / "cameras.csv")
     sift = get_extractor("sift")

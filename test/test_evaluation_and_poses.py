@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from egoreg_ros.cameras import CameraPose, rotmat_to_quat
-from egoreg_ros.evaluation import evaluate
-from egoreg_ros.poses_csv import POSE_COLUMNS, PoseLogWriter, PoseRow, read_poses_csv
+from egoreg_ros.geometry import CameraPose, rotmat_to_quat
+from egoreg_ros.eval.accuracy import evaluate
+from egoreg_ros.io.poses import POSE_COLUMNS, PoseLogWriter, PoseRow, read_poses_csv
 
 
 def _cam(name, R, c):
@@ -43,8 +43,8 @@ def test_killed_run_keeps_rows_written_so_far(tmp_path):
     out = tmp_path / "poses.csv"
     code = textwrap.dedent(f"""
         import time, numpy as np
-        from egoreg_ros.poses_csv import PoseLogWriter, PoseRow
-        from egoreg_ros.cameras import CameraPose
+        from egoreg_ros.io.poses import PoseLogWriter, PoseRow
+        from egoreg_ros.geometry import CameraPose
         w = PoseLogWriter({str(out)!r})
         for i in range(1000):
             w.write(PoseRow(f"f{{i}}", CameraPose(f"f{{i}}", 4, 4, 1, 1, 1, 1), True, 50, 0.1, np.eye(6), 60, "ok"))
@@ -86,7 +86,7 @@ def test_evaluation_errors_and_recall_by_hand():
 
 
 def test_eval_cli_prints_the_table_and_plots(tmp_path):
-    from egoreg_ros.cameras import write_cameras_csv
+    from egoreg_ros.geometry import write_cameras_csv
     from egoreg_ros.cli import main
     R0 = np.eye(3)
     gt = [_cam(f"f{i}", R0, [i, 0, 0]) for i in range(4)]

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from egoreg_ros.config import LocalizerConfig
-from egoreg_ros.frontend import FrontEnd
+from egoreg_ros.frontend.front_end import FrontEnd
 
 from _synthetic import still_vs_fast_model, yaw_frames
 
@@ -96,6 +96,6 @@ def test_bgr_input_and_bad_input():
     fe = FrontEnd(LocalizerConfig(pruning_enabled=False))
     frame = yaw_frames(60, [STILL])[0][0]
     assert fe.push(cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)).keep
-    from egoreg_ros.io_utils import InputError
+    from egoreg_ros.io.files import InputError
     with pytest.raises(InputError):
         fe.push(np.zeros((10, 10), np.float32))

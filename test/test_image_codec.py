@@ -7,8 +7,8 @@ import cv2
 import numpy as np
 import pytest
 
-from egoreg_ros.image_codec import (ImageDecodeError, decode_compressed, decode_image, encode_compressed,
-                                    encode_image, gray_from_image_msg)
+from egoreg_ros.io.image_codec import (ImageDecodeError, decode_compressed, decode_image, encode_compressed,
+    encode_image, gray_from_image_msg)
 
 RNG = np.random.default_rng(3)
 BGR = RNG.integers(0, 256, (7, 11, 3), dtype=np.uint8)

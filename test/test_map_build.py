@@ -10,14 +10,14 @@ the landmark within 2 m (median 0.42 m). Asserted with margin: > 20 % with a poi
 import numpy as np
 import pytest
 
-from egoreg_ros.cameras import read_cameras_csv
+from egoreg_ros.geometry import read_cameras_csv
 from egoreg_ros.cli import main
 from egoreg_ros.config import LocalizerConfig
-from egoreg_ros.evaluation import evaluate
+from egoreg_ros.eval.accuracy import evaluate
 from egoreg_ros.localizer import Localizer
 from egoreg_ros.map.format import LocalizationMap
 from egoreg_ros.registration import intrinsics_lookup, register_frames
-from egoreg_ros.sources import image_folder_frames
+from egoreg_ros.io.sources import image_folder_frames
 
 from conftest import registrable_frames
 

@@ -10,7 +10,7 @@ from _embedding_scene import correct_matches, night, pan_sequence, random_homogr
 from egoreg_ros.features.base import Features, l2_normalize
 from egoreg_ros.features.sift import SiftExtractor
 from egoreg_ros.matchers import DbImage, QueryFrame, SequenceRequiredError, get_matcher
-from egoreg_ros.window import Tracks
+from egoreg_ros.frontend.window import Tracks
 
 EXTRACTOR = SiftExtractor(max_keypoints=600)
 
@@ -151,7 +151,7 @@ def test_sp_temp_shortens_the_window_when_tracks_are_lost():
 
 
 def test_sp_temp_with_tracks_from_the_window():
-    from egoreg_ros.window import tracks_through
+    from egoreg_ros.frontend.window import tracks_through
     cur, f, positions, db_img, H, frames = _sequence_case()
     tracks = tracks_through(list(frames), f.keypoints)
     ok = tracks.valid
@@ -173,7 +173,7 @@ def test_graph_keypoints_parameter_caps_both_sides():
 def test_tracking_the_strongest_first_gives_the_same_matches():
     """The localizer tracks only the 2 x cap strongest keypoints when enough of them survive
     (window.track_strongest): sp_temp's matches are exactly those of full tracking."""
-    from egoreg_ros.window import SlidingWindow, track_strongest
+    from egoreg_ros.frontend.window import SlidingWindow, track_strongest
     cur, f, _, db_img, H, frames = _sequence_case()
     win = SlidingWindow(length=len(frames) - 1, min_link_fraction=0.0)
     for fr in frames:

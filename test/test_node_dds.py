@@ -17,10 +17,10 @@ import ros_harness as H  # noqa: E402
 from fake_localizer_node import FakeLocalizer  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
-from egoreg_ros.bag import BagWriter  # noqa: E402
-from egoreg_ros.cameras import CameraPose, write_cameras_csv  # noqa: E402
-from egoreg_ros.image_codec import encode_compressed  # noqa: E402
-from egoreg_ros.pose_covariance import published_pose_covariance  # noqa: E402
+from egoreg_ros.io.bag import BagWriter  # noqa: E402
+from egoreg_ros.geometry import CameraPose, write_cameras_csv  # noqa: E402
+from egoreg_ros.io.image_codec import encode_compressed  # noqa: E402
+from egoreg_ros.pose.covariance import published_pose_covariance  # noqa: E402
 
 W, H_ = 96, 72
 FX = 81.0
@@ -132,7 +132,7 @@ def test_slow_localizer_drops_frames_and_corrupt_frames_are_survived(tmp_path, r
 
 
 def _real_node(args, ros_domain, timeout=60):
-    return subprocess.run([sys.executable, "-m", "egoreg_ros.node", *args], env=H.ros_env(ros_domain),
+    return subprocess.run([sys.executable, "-m", "egoreg_ros.ros.node", *args], env=H.ros_env(ros_domain),
                           capture_output=True, text=True, timeout=timeout, cwd=str(H.REPO))
 
 

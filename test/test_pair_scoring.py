@@ -5,9 +5,9 @@ import cv2
 import numpy as np
 import pytest
 
-from egoreg_ros import pair_scoring as ps
-from egoreg_ros.cameras import CameraPose, rotmat_to_quat
-from egoreg_ros.io_utils import InputError
+from egoreg_ros.eval import pairs as ps
+from egoreg_ros.geometry import CameraPose, rotmat_to_quat
+from egoreg_ros.io.files import InputError
 
 
 def _two_cameras():

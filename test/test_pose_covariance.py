@@ -15,10 +15,9 @@ import pytest
 from scipy.integrate import quad
 from scipy.spatial.transform import Rotation
 
-from egoreg_ros.cameras import quat_to_rotmat, rotmat_to_quat
-from egoreg_ros.pose_covariance import (PYCOLMAP_LOSS_SCALE_PX, apply_pycolmap_perturbation,
-                                        cauchy_covariance_factor, world_pose,
-                                        world_pose_covariance)
+from egoreg_ros.geometry import quat_to_rotmat, rotmat_to_quat
+from egoreg_ros.pose.covariance import (PYCOLMAP_LOSS_SCALE_PX, apply_pycolmap_perturbation,
+    cauchy_covariance_factor, world_pose, world_pose_covariance)
 
 pycolmap = pytest.importorskip("pycolmap")
 
@@ -47,7 +46,7 @@ def _published(q, t, cov, sigma):
     """The message the node publishes for this pose: (camera centre, world_from_cam rotation, 6x6 covariance)."""
     from types import SimpleNamespace
 
-    from egoreg_ros.ros_conversions import pose_msg
+    from egoreg_ros.ros.conversions import pose_msg
     msg = pose_msg(SimpleNamespace(qvec=q, tvec=t, covariance=cov), 0, "map", keypoint_noise_px=sigma)
     p, o = msg.pose.pose.position, msg.pose.pose.orientation
     return (np.array([p.x, p.y, p.z]), Rotation.from_quat([o.x, o.y, o.z, o.w]).as_matrix(),

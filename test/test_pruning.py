@@ -1,4 +1,4 @@
-"""Pruning features, blur measure and the linear classifier (egoreg_ros.pruning)."""
+"""Pruning features, blur measure and the linear classifier (egoreg_ros.frontend.pruning)."""
 from __future__ import annotations
 
 import math
@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from scipy.ndimage import uniform_filter1d
 
-from egoreg_ros import pruning as P
-from egoreg_ros.io_utils import InputError
-from egoreg_ros.pruning_data import procedural_texture
+from egoreg_ros.frontend import pruning as P
+from egoreg_ros.io.files import InputError
+from egoreg_ros.synth.street import procedural_texture
 
 from _synthetic import still_vs_fast_model, synthetic_features
 

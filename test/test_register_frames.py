@@ -3,12 +3,12 @@ every second video frame is a query): the others still feed the KLT window."""
 import cv2
 import numpy as np
 
-from egoreg_ros.cameras import CameraPose
+from egoreg_ros.geometry import CameraPose
 from egoreg_ros.config import LocalizerConfig
 from egoreg_ros.localizer import PoseResult
-from egoreg_ros.pruning_data import procedural_texture
+from egoreg_ros.synth.street import procedural_texture
 from egoreg_ros.registration import register_frames
-from egoreg_ros.sources import Frame
+from egoreg_ros.io.sources import Frame
 
 
 class WindowRecordingLocalizer:

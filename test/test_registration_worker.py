@@ -7,8 +7,8 @@ from types import SimpleNamespace
 
 import pytest
 
-from egoreg_ros.localizer_status import ERROR, ERROR_AFTER_FAILURES, OK, WARN, LocalizerStatus
-from egoreg_ros.registration_worker import Frame, RegistrationWorker
+from egoreg_ros.ros.status import ERROR, ERROR_AFTER_FAILURES, OK, WARN, LocalizerStatus
+from egoreg_ros.ros.worker import Frame, RegistrationWorker
 
 
 def _frame(i):

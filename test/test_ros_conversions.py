@@ -12,12 +12,12 @@ pytest.importorskip("rclpy")
 from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image  # noqa: E402
 
-from egoreg_ros.camera_info import intrinsics_from_msg  # noqa: E402
-from egoreg_ros.cameras import CameraPose  # noqa: E402
-from egoreg_ros.image_codec import gray_from_compressed_msg, gray_from_image_msg  # noqa: E402
-from egoreg_ros.localizer_status import StatusReport  # noqa: E402
-from egoreg_ros.pose_covariance import published_pose_covariance  # noqa: E402
-from egoreg_ros.ros_conversions import UNKNOWN_VARIANCE, diagnostic_array, pose_msg, pose_stamped  # noqa: E402
+from egoreg_ros.io.camera_info import intrinsics_from_msg  # noqa: E402
+from egoreg_ros.geometry import CameraPose  # noqa: E402
+from egoreg_ros.io.image_codec import gray_from_compressed_msg, gray_from_image_msg  # noqa: E402
+from egoreg_ros.ros.status import StatusReport  # noqa: E402
+from egoreg_ros.pose.covariance import published_pose_covariance  # noqa: E402
+from egoreg_ros.ros.conversions import UNKNOWN_VARIANCE, diagnostic_array, pose_msg, pose_stamped  # noqa: E402
 
 
 def test_rclpy_image_messages_decode():

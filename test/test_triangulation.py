@@ -11,7 +11,7 @@ import pytest
 
 pycolmap = pytest.importorskip("pycolmap")
 
-from egoreg_ros.cameras import CameraPose, rotmat_to_quat  # noqa: E402
+from egoreg_ros.geometry import CameraPose, rotmat_to_quat  # noqa: E402
 from egoreg_ros.features.base import Features  # noqa: E402
 from egoreg_ros.map.triangulation import (covisible_pairs, epipolar_errors_px,  # noqa: E402
                                           triangulate_features)

@@ -1,4 +1,4 @@
-"""The K+1-frame KLT window (egoreg_ros.window)."""
+"""The K+1-frame KLT window (egoreg_ros.frontend.window)."""
 from __future__ import annotations
 
 import threading
@@ -7,8 +7,8 @@ import cv2
 import numpy as np
 import pytest
 
-from egoreg_ros.pruning_data import procedural_texture
-from egoreg_ros.window import SlidingWindow, Tracks
+from egoreg_ros.synth.street import procedural_texture
+from egoreg_ros.frontend.window import SlidingWindow, Tracks
 
 
 def texture(seed=0, h=300, w=400):

@@ -26,13 +26,13 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from egoreg_ros.features import get_extractor  # noqa: E402
-from egoreg_ros.io_utils import read_gray  # noqa: E402
+from egoreg_ros.io.files import read_gray  # noqa: E402
 from egoreg_ros.matchers import DbImage, QueryFrame, get_matcher  # noqa: E402
-from egoreg_ros.pair_scoring import fundamental_8point, score_matches  # noqa: E402
+from egoreg_ros.eval.pairs import fundamental_8point, score_matches  # noqa: E402
 
 
 def score_pair(corrs: np.ndarray, m1: np.ndarray, m2: np.ndarray) -> dict:
-    """The data README's scoring (egoreg_ros.pair_scoring), as this script's dict."""
+    """The data README's scoring (egoreg_ros.eval.pairs), as this script's dict."""
     F_gt = fundamental_8point(corrs[:, :2], corrs[:, 2:])
     s = score_matches(F_gt, np.hstack([m1, m2]), corrs)
     return {"matches": s.matches, "inliers": s.inliers, "ratio": s.ratio, "success": s.f_success,

@@ -29,11 +29,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io_utils import InputError, atomic_write_text, read_gray
-from ..pair_scoring import (PairScore, fundamental_8point, fundamental_from_cameras, inlier_mask,
-                            list_pairs, load_pair, oracle_count, random_inlier_ratio, score_matches)
+from ..io.files import InputError, atomic_write_text, read_gray
+from ..eval.pairs import (PairScore, fundamental_8point, fundamental_from_cameras, inlier_mask, list_pairs,
+    load_pair, oracle_count, random_inlier_ratio, score_matches)
 
-from ..matchers.embedding import METHODS as EMBEDDING
+from ..matchers.embedding.matcher import METHODS as EMBEDDING
 
 log = logging.getLogger(__name__)
 
@@ -147,8 +147,8 @@ def run_pairs(root, methods, features: FeatureCache, graph_keypoints, ratio, eig
 
 def run_video(root, methods, features: FeatureCache, graph_keypoints, window_length, offset, step, ratio,
               eig_tol=None) -> list[dict]:
-    from ..cameras import read_cameras_csv
-    from ..window import tracks_through
+    from ..geometry import read_cameras_csv
+    from ..frontend.window import tracks_through
     from ..matchers import DbImage, QueryFrame
     root = Path(root)
     cams = read_cameras_csv(root / "cameras.csv")

@@ -33,8 +33,8 @@ def run(args) -> int:
     import cv2
 
     from ..config import LocalizerConfig
-    from ..frontend import FrontEnd
-    from ..pruning_data import find_sequences, iter_frames, precision_recall
+    from ..frontend.front_end import FrontEnd
+    from ..synth.street import find_sequences, iter_frames, precision_recall
     if args.threads > 0:
         cv2.setNumThreads(args.threads)
     seqs = find_sequences(args.sequences, args.images)

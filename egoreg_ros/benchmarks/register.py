@@ -52,15 +52,15 @@ def protocol_split(names: list[str], protocol: str) -> tuple[list[str], list[str
 
 
 def run(args) -> int:
-    from ..cameras import read_cameras_csv
-    from ..evaluation import evaluate, format_table
-    from ..io_utils import InputError, list_images
+    from ..geometry import read_cameras_csv
+    from ..eval.accuracy import evaluate, format_table
+    from ..io.files import InputError, list_images
     from ..localizer import Localizer
     from ..map.build import MapBuildOptions, build_map
     from ..map.format import LocalizationMap
-    from ..poses_csv import PoseLogWriter, read_poses_csv
+    from ..io.poses import PoseLogWriter, read_poses_csv
     from ..registration import intrinsics_lookup, register_frames
-    from ..sources import image_folder_frames
+    from ..io.sources import image_folder_frames
 
     scene = Path(args.scene)
     gt_path = scene / "cameras.csv"

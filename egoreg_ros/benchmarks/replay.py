@@ -28,7 +28,7 @@ def register(sub) -> None:
     p.add_argument("--params-file", action="append", default=[], metavar="YAML",
                    help="node parameters from a ROS 2 params file (repeatable, before --param), "
                         "e.g. config/localizer_realtime.yaml")
-    p.add_argument("--node-script", default=None, help="run this script instead of `python -m egoreg_ros.node`")
+    p.add_argument("--node-script", default=None, help="run this script instead of `python -m egoreg_ros.ros.node`")
     p.add_argument("--json", dest="json_out", default=None, help="also write the figures to this JSON file")
     p.set_defaults(func=run)
 
@@ -59,7 +59,7 @@ def _params_file(path) -> dict:
 
 
 def summarize(run, duration_hint_s: float | None = None) -> dict:
-    from ..replay import match_ground_truth
+    from ..ros.harness import match_ground_truth
     poses = run.poses
     lat = np.array([(p.received_ns - p.stamp_ns) / 1e9 for p in poses])
     recv = np.array([p.received_ns for p in poses]) / 1e9
@@ -81,7 +81,7 @@ def summarize(run, duration_hint_s: float | None = None) -> dict:
 
 
 def run(args) -> int:
-    from ..replay import allocate_domain_id, run_replay
+    from ..ros.harness import allocate_domain_id, run_replay
     params = {"map_path": str(Path(args.map_path).resolve()), "method": args.method}
     for path in args.params_file:
         params.update(_params_file(path))

@@ -23,7 +23,7 @@ import time
 import cv2
 import numpy as np
 
-from ..io_utils import InputError, atomic_write_text, list_images, read_gray
+from ..io.files import InputError, atomic_write_text, list_images, read_gray
 
 log = logging.getLogger(__name__)
 
@@ -57,7 +57,7 @@ def _frame(img: np.ndarray, size, shift=(0, 0)) -> np.ndarray:
 
 def run(args) -> int:
     from ..cli import CliError
-    from ..window import tracks_through
+    from ..frontend.window import tracks_through
     from ..features import get_extractor
     from ..matchers import DbImage, QueryFrame, get_matcher
     from pathlib import Path

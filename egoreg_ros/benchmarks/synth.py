@@ -24,8 +24,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..cameras import CameraPose, read_cameras_csv
-from ..io_utils import InputError, read_gray
+from ..geometry import CameraPose, read_cameras_csv
+from ..io.files import InputError, read_gray
 
 
 def fundamental_from_poses(c1: CameraPose, c2: CameraPose) -> np.ndarray:

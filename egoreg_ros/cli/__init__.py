@@ -39,8 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def user_errors() -> tuple:
-    from ..cameras import CamerasFileError
-    from ..io_utils import InputError
+    from ..geometry import CamerasFileError
+    from ..io.files import InputError
     from ..map.format import MapError
     return (CliError, InputError, CamerasFileError, MapError, FileNotFoundError)
 

@@ -1,4 +1,4 @@
-"""``egoreg bag write|play|info``: rosbag2 recordings of image sequences (see egoreg_ros.bag)."""
+"""``egoreg bag write|play|info``: rosbag2 recordings of image sequences (see egoreg_ros.io.bag)."""
 from __future__ import annotations
 
 import logging
@@ -64,7 +64,7 @@ def register(sub) -> None:
 
 
 def _parse_intrinsics(text: str):
-    from ..cameras import CameraPose
+    from ..geometry import CameraPose
     try:
         fx, fy, cx, cy = (float(v) for v in text.split(","))
     except ValueError:
@@ -73,9 +73,9 @@ def _parse_intrinsics(text: str):
 
 
 def _write(args) -> int:
-    from ..bag import frames_from_folder, frames_from_video, video_rate, write_bag
-    from ..cameras import read_cameras_csv
-    from ..io_utils import list_images
+    from ..io.bag import frames_from_folder, frames_from_video, video_rate, write_bag
+    from ..geometry import read_cameras_csv
+    from ..io.files import list_images
 
     if args.cameras and args.intrinsics:
         raise CliError("give --cameras or --intrinsics, not both")
@@ -107,7 +107,7 @@ def _play(args) -> int:
         os.environ["ROS_DOMAIN_ID"] = str(args.domain_id)
     import rclpy
 
-    from ..bag_player import play
+    from ..ros.player import play
     rclpy.init(args=None)
     try:
         stats = play(args.bag, rate=args.rate, loop=args.loop, topics=args.topics,
@@ -126,7 +126,7 @@ def _play(args) -> int:
 
 
 def _info(args) -> int:
-    from ..bag import bag_topics
+    from ..io.bag import bag_topics
     topics = bag_topics(args.bag)
     width = max((len(t) for t in topics), default=5)
     for t, (msgtype, count) in sorted(topics.items()):

@@ -52,15 +52,15 @@ def _map_has(map_dir: Path, kinds: list) -> bool:
 
 
 def run(args) -> int:
-    from ..cameras import read_cameras_csv
+    from ..geometry import read_cameras_csv
     from ..config import LocalizerConfig
-    from ..evaluation import evaluate, format_table
+    from ..eval.accuracy import evaluate, format_table
     from ..localizer import Localizer
     from ..map.build import MapBuildOptions, build_map
     from ..map.format import LocalizationMap
-    from ..poses_csv import PoseLogWriter, read_poses_csv
+    from ..io.poses import PoseLogWriter, read_poses_csv
     from ..registration import intrinsics_lookup, register_frames
-    from ..sources import image_folder_frames
+    from ..io.sources import image_folder_frames
     from ..synth import generate
     from . import CliError
 

@@ -19,10 +19,10 @@ def run(args) -> int:
     import json
     from pathlib import Path
 
-    from ..cameras import read_cameras_csv
-    from ..evaluation import evaluate, format_table, plot_cumulative
-    from ..io_utils import InputError
-    from ..poses_csv import read_poses_csv
+    from ..geometry import read_cameras_csv
+    from ..eval.accuracy import evaluate, format_table, plot_cumulative
+    from ..io.files import InputError
+    from ..io.poses import read_poses_csv
 
     gt = read_cameras_csv(args.gt)
     names = None

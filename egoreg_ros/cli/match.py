@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from ..config import LocalizerConfig
-from ..io_utils import InputError, atomic_write_text, list_images, read_gray
-from ..window import tracks_through
+from ..io.files import InputError, atomic_write_text, list_images, read_gray
+from ..frontend.window import tracks_through
 
 log = logging.getLogger(__name__)
 

@@ -48,7 +48,7 @@ def register(sub) -> None:
 
     m = psub.add_parser("make-training-data", help="render labelled head-motion sequences",
                         description="Render labelled head-motion sequences (rotating camera in a "
-                                    "cylindrical panorama, physical motion blur; egoreg_ros.pruning_data) "
+                                    "cylindrical panorama, physical motion blur; egoreg_ros.synth.street) "
                                     "into OUT/sequences/pr-seed<N>/.")
     m.add_argument("--out", required=True, metavar="DIR")
     m.add_argument("--seeds", nargs="+", type=int, required=True, help="one sequence per seed")
@@ -65,8 +65,8 @@ def register(sub) -> None:
 # ---------------------------------------------------------------- train
 def sequence_features(seq):
     """(X, y) of one labelled sequence: features of every frame but the first (it has no flow)."""
-    from ..pruning import pruning_features
-    from ..pruning_data import iter_frames
+    from ..frontend.pruning import pruning_features
+    from ..synth.street import iter_frames
     X, y, prev = [], [], None
     for name, img in iter_frames(seq):
         if prev is not None:
@@ -79,8 +79,8 @@ def sequence_features(seq):
 
 
 def _train(args) -> int:
-    from ..pruning import LinearClassifier, N_FEATURES
-    from ..pruning_data import find_sequences, precision_recall
+    from ..frontend.pruning import LinearClassifier, N_FEATURES
+    from ..synth.street import find_sequences, precision_recall
     seqs = find_sequences(args.sequences, args.images, require_labels=True)
     Xs, ys, parts = [], [], []
     for seq in seqs:
@@ -109,8 +109,8 @@ def _train(args) -> int:
 # ---------------------------------------------------------------- eval
 def evaluate(seqs, model_path=None, threshold=None, size=None):
     """Run a fresh FramePruner over each sequence: per-sequence rows of decisions and timings."""
-    from ..pruning import FramePruner
-    from ..pruning_data import iter_frames
+    from ..frontend.pruning import FramePruner
+    from ..synth.street import iter_frames
     results = []
     for seq in seqs:
         pruner = FramePruner(model_path or None, threshold)
@@ -125,7 +125,7 @@ def evaluate(seqs, model_path=None, threshold=None, size=None):
 
 
 def _eval(args) -> int:
-    from ..pruning_data import find_sequences, precision_recall
+    from ..synth.street import find_sequences, precision_recall
     if args.threshold is not None and not 0.0 < args.threshold < 1.0:
         raise CliError(f"--threshold must be in (0, 1), got {args.threshold}")
     seqs = find_sequences(args.sequences, args.images)
@@ -162,14 +162,14 @@ def _eval(args) -> int:
         print(f"time per frame (features + classifier): median {np.median(t) * 1e3:.1f} ms, "
               f"p95 {np.percentile(t, 95) * 1e3:.1f} ms over {t.size} frames")
     if args.csv:
-        from ..io_utils import atomic_write_text
+        from ..io.files import atomic_write_text
         atomic_write_text(args.csv, "\n".join(csv_lines) + "\n")
     return 0
 
 
 # ---------------------------------------------------------------- training data
 def _make_data(args) -> int:
-    from ..pruning_data import make_sequence
+    from ..synth.street import make_sequence
     if args.frames < 2:
         raise CliError("--frames must be at least 2")
     for s in args.sources:

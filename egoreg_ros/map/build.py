@@ -18,10 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cameras import COLMAP_PIXEL_OFFSET, CameraPose, read_cameras_csv, rotmat_to_quat
+from ..geometry import COLMAP_PIXEL_OFFSET, CameraPose, read_cameras_csv, rotmat_to_quat
 from ..features import get_extractor
 from ..features.sift import to_colmap_uint8
-from ..io_utils import InputError, list_images, read_gray
+from ..io.files import InputError, list_images, read_gray
 from .format import MapError, MapWriter
 
 log = logging.getLogger(__name__)
@@ -335,7 +335,7 @@ def _xfeat_points(rec, names: list, grays: dict, opts: MapBuildOptions, first_id
 
 def _align(rec, gt_cams: dict) -> dict:
     import pycolmap
-    from ..alignment import alignment_residuals, estimate_similarity
+    from ..pose.alignment import alignment_residuals, estimate_similarity
     names = [rec.images[i].name for i in rec.reg_image_ids() if rec.images[i].name in gt_cams]
     if len(names) < 3:
         raise InputError(f"alignment needs at least 3 registered images with ground truth, found {len(names)}")
@@ -352,7 +352,7 @@ def _align(rec, gt_cams: dict) -> dict:
 
 
 def _write_retrieval(writer: MapWriter, kind: str, descs: list, seed: int) -> dict:
-    from ..retrieval import RetrievalIndex, Vocabulary
+    from ..retrieval.visual_words import RetrievalIndex, Vocabulary
     allx = np.concatenate(descs) if descs else np.zeros((0, 1), np.float32)
     vocab = Vocabulary.train(allx, seed=seed)
     index = RetrievalIndex.build(vocab, descs)
@@ -363,7 +363,7 @@ def _write_retrieval(writer: MapWriter, kind: str, descs: list, seed: int) -> di
 
 def _write_retrieval_pairs(path: Path, names: list, descs: list, per_image: int, seed: int) -> None:
     """Pairs for large collections: each image with its top-N retrieval neighbours."""
-    from ..retrieval import RetrievalIndex, Vocabulary
+    from ..retrieval.visual_words import RetrievalIndex, Vocabulary
     index = RetrievalIndex.build(Vocabulary.train(np.concatenate(descs), seed=seed), descs)
     pairs = set()
     for i, d in enumerate(descs):

@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cameras import CameraPose, read_cameras_csv, write_cameras_csv
+from ..geometry import CameraPose, read_cameras_csv, write_cameras_csv
 from ..features.base import Features
 from ..matchers.base import DbImage
 
@@ -287,7 +287,7 @@ class LocalizationMap:
 
     def retrieval(self, kind: str = "sift"):
         if kind not in self._retrieval:
-            from ..retrieval import RetrievalIndex
+            from ..retrieval.visual_words import RetrievalIndex
             p = self.path / "retrieval" / f"{kind}.npz"
             if not p.is_file():
                 raise MapError(f"{self.path}: the map has no retrieval index for {kind} features")

@@ -14,8 +14,8 @@ import numpy as np
 from ..features.base import Features
 
 if TYPE_CHECKING:  # pragma: no cover
-    from ..cameras import CameraPose
-    from ..window import Tracks
+    from ..geometry import CameraPose
+    from ..frontend.window import Tracks
 
 
 @dataclass

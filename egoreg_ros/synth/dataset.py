@@ -5,7 +5,7 @@ Layout (the registration/ and video/ folders of the shared data use the same one
     DIR/scene.json                         provenance: version, seed, options, planes, lights
     DIR/images/photo_0000.jpg ...          daytime photo collection (mapping)
     DIR/images_night/photo_0000.jpg ...    the same views at night
-    DIR/cameras.csv                        GT of the photos (egoreg_ros.cameras format)
+    DIR/cameras.csv                        GT of the photos (egoreg_ros.geometry format)
     DIR/sequences/<name>/images/000000.png ...        30 Hz egocentric frames by day
     DIR/sequences/<name>/images_night/000000.png ...  the same trajectory at night
     DIR/sequences/<name>/cameras.csv                  GT per frame (pose at mid-exposure)
@@ -45,8 +45,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..cameras import CameraPose, write_cameras_csv
-from ..io_utils import InputError, atomic_write_text
+from ..geometry import CameraPose, write_cameras_csv
+from ..io.files import InputError, atomic_write_text
 from . import params as P
 from .render import Renderer, develop
 from .scene import build_scene

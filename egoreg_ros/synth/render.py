@@ -24,7 +24,7 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
-from ..cameras import CameraPose
+from ..geometry import CameraPose
 from .params import SensorLook
 
 NEAR_M = 0.05

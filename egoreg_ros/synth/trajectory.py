@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..cameras import CameraPose, rotation_angle_deg, rotmat_to_quat
+from ..geometry import CameraPose, rotation_angle_deg, rotmat_to_quat
 from . import scene as scene_mod
 from .params import MotionParams, PhotoParams
 

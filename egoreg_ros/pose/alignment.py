@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .cameras import rotation_angle_deg
+from ..geometry import rotation_angle_deg
 
 
 @dataclass

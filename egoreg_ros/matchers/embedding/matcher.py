@@ -37,10 +37,10 @@ from collections import defaultdict
 
 import numpy as np
 
-from ..assignment import assign, embedding_distances
-from ..context import ContextDescriptor
-from ..embedding import EIG_TOL, cross_affinity, joint_embedding, within_query_affinity
-from .base import DbImage, Matcher, QueryFrame, SequenceRequiredError, empty_matches
+from .assignment import assign, embedding_distances
+from ...features.context import ContextDescriptor
+from .laplacian import EIG_TOL, cross_affinity, joint_embedding, within_query_affinity
+from ..base import DbImage, Matcher, QueryFrame, SequenceRequiredError, empty_matches
 
 log = logging.getLogger(__name__)
 

@@ -1,7 +1,7 @@
 """Camera intrinsics from ``sensor_msgs/CameraInfo`` fields, and lens undistortion; no ROS import.
 
 A CameraInfo's K uses the OpenCV pixel convention (first pixel centre at (0, 0)), as
-:class:`~egoreg_ros.cameras.CameraPose` does, so fx, fy, cx, cy are taken over unchanged.
+:class:`~egoreg_ros.geometry.CameraPose` does, so fx, fy, cx, cy are taken over unchanged.
 
 Distortion: registration models the query camera as a pinhole. When D is non-zero and the
 model is one OpenCV implements (``plumb_bob``, ``rational_polynomial``, ``equidistant``),
@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .cameras import CameraPose
+from ..geometry import CameraPose
 
 UNDISTORTABLE_MODELS = ("plumb_bob", "rational_polynomial", "equidistant")
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .cameras import COLMAP_PIXEL_OFFSET, CameraPose, rotmat_to_quat
+from ..geometry import COLMAP_PIXEL_OFFSET, CameraPose, rotmat_to_quat
 
 
 @dataclass

@@ -17,7 +17,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .bag import BagError, open_bag_reader, jazzy_typestore
+from ..io.bag import BagError, open_bag_reader, jazzy_typestore
 
 log = logging.getLogger(__name__)
 

@@ -37,7 +37,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .io_utils import InputError
+from ..io.files import InputError
 
 FLOW_LONG_SIDE = 160
 GRID = 3
@@ -309,13 +309,13 @@ def _sigmoid(x):
 
 # ---------------------------------------------------------------- the stream
 def default_model_path() -> Path:
-    """The shipped default weights: ``egoreg_ros/data/pruning.npz`` next to this module.
+    """The shipped default weights: ``egoreg_ros/data/pruning.npz``.
 
     In the repository that file is a symlink to ``config/pruning.npz`` (the one copy, with
     config/PRUNING.md); installs (pip, colcon) copy its content as package data, so the
     same lookup works from a checkout, ``pip install -e`` and an installed package.
     """
-    return Path(__file__).resolve().parent / "data" / "pruning.npz"
+    return Path(__file__).resolve().parents[1] / "data" / "pruning.npz"
 
 
 @dataclass(frozen=True)

@@ -1,8 +1,8 @@
 """Image decoding and encoding for ROS image messages, with no ROS import.
 
 The one decoder of ``sensor_msgs/Image`` and ``sensor_msgs/CompressedImage`` payloads in the
-package: the rosbag2 reader (:mod:`egoreg_ros.bag`, messages deserialised by rosbags) and the
-node (:mod:`egoreg_ros.node`, rclpy messages) both hand the message's fields to
+package: the rosbag2 reader (:mod:`egoreg_ros.io.bag`, messages deserialised by rosbags) and the
+node (:mod:`egoreg_ros.ros.node`, rclpy messages) both hand the message's fields to
 :func:`decode_image` / :func:`decode_compressed`. :func:`gray_from_image_msg` and
 :func:`gray_from_compressed_msg` only unpack a message's attributes, which have the same names
 in rclpy and rosbags messages.

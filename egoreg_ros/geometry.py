@@ -148,7 +148,7 @@ def read_cameras_csv(path) -> dict[str, CameraPose]:
 
 def write_cameras_csv(path, cameras) -> None:
     """Write cameras (iterable of CameraPose) atomically."""
-    from .io_utils import atomic_write_text
+    from .io.files import atomic_write_text
     lines = [",".join(CAMERA_COLUMNS)]
     for c in cameras:
         lines.append(",".join(_fmt(v) for v in c.row()))

@@ -34,7 +34,7 @@ import math
 
 import numpy as np
 
-from .cameras import quat_to_rotmat, rotmat_to_quat
+from ..geometry import quat_to_rotmat, rotmat_to_quat
 
 # pycolmap.AbsolutePoseRefinementOptions().loss_function_scale: the Cauchy loss scale of the
 # pose refinement (checked against pycolmap by the tests).

@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .cameras import CAMERA_COLUMNS, CameraPose, CamerasFileError
-from .io_utils import InputError
+from ..geometry import CAMERA_COLUMNS, CameraPose, CamerasFileError
+from .files import InputError
 
 COV_COLUMNS = [f"cov_{i}_{j}" for i in range(6) for j in range(6)]
 POSE_COLUMNS = CAMERA_COLUMNS + ["inliers", "time_s"] + COV_COLUMNS + ["matches", "status"]

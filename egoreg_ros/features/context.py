@@ -37,7 +37,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-DEFAULT_BASIS = Path(__file__).resolve().parent / "data" / "context_pca16.npz"
+DEFAULT_BASIS = Path(__file__).resolve().parents[1] / "data" / "context_pca16.npz"
 
 # SIFT geometry: a descriptor is NBINS x NBINS cells of NORI orientations.
 NBINS = 4
@@ -85,7 +85,7 @@ def load_basis(path: str | None = None) -> PcaBasis:
     p = Path(path) if path else DEFAULT_BASIS
     if not p.is_file():
         raise FileNotFoundError(f"context PCA basis not found: {p} (regenerate with "
-                                "`python -m egoreg_ros.context_basis`)")
+                                "`python -m egoreg_ros.features.context_basis`)")
     return PcaBasis.load(p)
 
 

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-PACKAGE_ROOT = Path(__file__).resolve().parents[1]   # the folder holding egoreg_ros/
+PACKAGE_ROOT = Path(__file__).resolve().parents[2]   # the folder holding egoreg_ros/
 NODE_NAME = "egoreg_localizer"
 DIAG_WAIT_S = 1.2   # a little over one diagnostics period, so the final counters are seen
 _used_domains: set[int] = set()
@@ -143,8 +143,8 @@ def ros_param_args(params: dict) -> list[str]:
 
 def start_node(domain_id: int, params: dict, *, node_script: str | None = None, env: dict | None = None,
                params_file: str | None = None) -> RosProcess:
-    """The localizer node (``python -m egoreg_ros.node``, or ``node_script`` that runs node.main)."""
-    cmd = [sys.executable, str(node_script)] if node_script else [sys.executable, "-m", "egoreg_ros.node"]
+    """The localizer node (``python -m egoreg_ros.ros.node``, or ``node_script`` that runs node.main)."""
+    cmd = [sys.executable, str(node_script)] if node_script else [sys.executable, "-m", "egoreg_ros.ros.node"]
     cmd += ["--ros-args"] + (["--params-file", params_file] if params_file else []) + ros_param_args(params)
     return RosProcess(cmd, ros_env(domain_id, **(env or {})), "node")
 

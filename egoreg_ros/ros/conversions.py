@@ -1,8 +1,8 @@
 """Building the ROS messages the node publishes (rclpy message types, imported on use).
 
-Decoding incoming messages is not here: :mod:`egoreg_ros.image_codec` and
-:mod:`egoreg_ros.camera_info` read rclpy and rosbags messages alike, with no ROS import.
-The pose and its covariance follow :mod:`egoreg_ros.pose_covariance`: the camera optical
+Decoding incoming messages is not here: :mod:`egoreg_ros.io.image_codec` and
+:mod:`egoreg_ros.io.camera_info` read rclpy and rosbags messages alike, with no ROS import.
+The pose and its covariance follow :mod:`egoreg_ros.pose.covariance`: the camera optical
 frame's pose in the map (x right, y down, z forward), covariance in ROS order with the
 rotation error about the map-frame axes.
 """
@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .pose_covariance import PYCOLMAP_LOSS_SCALE_PX, published_pose_covariance, world_pose
+from ..pose.covariance import PYCOLMAP_LOSS_SCALE_PX, published_pose_covariance, world_pose
 
 # Published when pycolmap gave a pose but no covariance: a variance this large means "unknown".
 UNKNOWN_VARIANCE = 1e6
@@ -55,7 +55,7 @@ def pose_stamped(pose_with_cov):
 
 
 def diagnostic_array(report, stamp, name: str, hardware_id: str):
-    """A :class:`~egoreg_ros.localizer_status.StatusReport` -> ``diagnostic_msgs/DiagnosticArray``."""
+    """A :class:`~egoreg_ros.ros.status.StatusReport` -> ``diagnostic_msgs/DiagnosticArray``."""
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     arr = DiagnosticArray()
     arr.header.stamp = stamp

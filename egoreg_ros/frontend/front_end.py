@@ -2,14 +2,14 @@
 
 This is what runs at camera rate, per frame, in ``egoreg register`` on sequences and in the
 ROS node's camera callback: :meth:`FrontEnd.push` decides keep/prune
-(:class:`~egoreg_ros.pruning.FramePruner`) and pushes kept frames into the
-:class:`~egoreg_ros.window.SlidingWindow`. Registration runs at its own pace on a worker:
+(:class:`~egoreg_ros.frontend.pruning.FramePruner`) and pushes kept frames into the
+:class:`~egoreg_ros.frontend.window.SlidingWindow`. Registration runs at its own pace on a worker:
 it takes the :class:`FrameState` of a kept frame (or :meth:`FrontEnd.snapshot`) and tracks
 that frame's keypoints back through the snapshot, while the camera thread keeps pushing.
 
 Window restarts: when more than ``window_max_gap`` consecutive frames were pruned, and
 whenever the window itself finds the new frame does not link to the previous accepted one
-(see :mod:`egoreg_ros.window`).
+(see :mod:`egoreg_ros.frontend.window`).
 """
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import LocalizerConfig
+from ..config import LocalizerConfig
 from .pruning import FramePruner, PruneDecision, to_gray
 from .window import SlidingWindow, WindowSnapshot
 

@@ -15,7 +15,7 @@ tangent point the Log-Euclidean map uses (the paper's H = I).
 
 Regenerate (deterministic, ~1 min on one core):
 
-    python -m egoreg_ros.context_basis --out egoreg_ros/data/context_pca16.npz
+    python -m egoreg_ros.features.context_basis --out egoreg_ros/data/context_pca16.npz
 """
 from __future__ import annotations
 
@@ -114,14 +114,14 @@ def fit_basis(dim=16, n_images=300, per_image=400, seed=0) -> PcaBasis:
     vals, vecs = np.linalg.eigh(cov)
     order = np.argsort(vals)[::-1][:dim]
     explained = vals[order].sum() / vals.sum()
-    note = (f"egoreg_ros.context_basis: whitened PCA of {len(x)} dense RootSIFT descriptors from "
+    note = (f"egoreg_ros.features.context_basis: whitened PCA of {len(x)} dense RootSIFT descriptors from "
             f"{n_images} procedurally generated images (seed {seed}), dim {dim}, explained "
             f"variance {explained:.3f}; no benchmark data used")
     return PcaBasis(mean, vecs[:, order].T.copy(), vals[order], note)
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m egoreg_ros.context_basis",
+    p = argparse.ArgumentParser(prog="python -m egoreg_ros.features.context_basis",
                                 description="Fit the generic context PCA basis on synthetic images.")
     p.add_argument("--out", required=True, help="output .npz")
     p.add_argument("--dim", type=int, default=16)

@@ -12,8 +12,8 @@ from typing import Iterator
 
 import numpy as np
 
-from .cameras import CameraPose
-from .io_utils import InputError, list_images, read_gray
+from ..geometry import CameraPose
+from .files import InputError, list_images, read_gray
 
 
 @dataclass

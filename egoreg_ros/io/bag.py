@@ -12,9 +12,9 @@ a temporary name beside the target and renamed into place when complete: an inte
 failed write leaves no bag; an existing target is only replaced with ``overwrite=True``.
 
 Reading (:func:`iter_bag_frames`): the frames of one image topic in stamp order, decoded to
-8-bit grey by :mod:`egoreg_ros.image_codec` (the node's decoder too), each with the intrinsics
+8-bit grey by :mod:`egoreg_ros.io.image_codec` (the node's decoder too), each with the intrinsics
 of the latest CameraInfo before it (None before the first one), undistorted to the pinhole K
-when the CameraInfo has a lens distortion (:mod:`egoreg_ros.camera_info`). Frames that cannot
+when the CameraInfo has a lens distortion (:mod:`egoreg_ros.io.camera_info`). Frames that cannot
 be decoded are skipped with a logged reason.
 """
 from __future__ import annotations
@@ -31,11 +31,11 @@ from typing import Callable, Iterable, Iterator, NamedTuple
 import numpy as np
 
 from .camera_info import CameraInfoError, Intrinsics, Undistorter, camera_info_fields, intrinsics_from_msg
-from .cameras import CameraPose
+from ..geometry import CameraPose
 from .image_codec import (COMPRESSED_FORMATS, WRITABLE_ENCODINGS, ImageDecodeError, byte_array,
-                          encode_compressed, encode_image, gray_from_compressed_msg, gray_from_image_msg)
-from .io_utils import InputError, list_images
-from .pose_covariance import world_pose
+    encode_compressed, encode_image, gray_from_compressed_msg, gray_from_image_msg)
+from .files import InputError, list_images
+from ..pose.covariance import world_pose
 
 log = logging.getLogger(__name__)
 

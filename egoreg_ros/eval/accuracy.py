@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .cameras import CameraPose, rotation_angle_deg
+from ..geometry import CameraPose, rotation_angle_deg
 
 THRESHOLDS = ((0.25, 2.0), (0.5, 5.0), (5.0, 10.0))
 FALSE_REGISTRATION_M = 5.0
@@ -64,7 +64,7 @@ def evaluate(gt: dict, estimates: dict, names=None) -> Evaluation:
     names = list(names) if names is not None else list(estimates)
     no_gt = [n for n in names if n not in gt]
     if no_gt:
-        from .cameras import CamerasFileError
+        from ..geometry import CamerasFileError
         raise CamerasFileError(f"no ground truth for {len(no_gt)} frame(s): {', '.join(no_gt[:5])}")
     ev = Evaluation(names)
     for n in names:

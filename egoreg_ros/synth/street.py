@@ -31,8 +31,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .cameras import CameraPose, rotmat_to_quat, write_cameras_csv
-from .io_utils import InputError, atomic_write_text, read_gray
+from ..geometry import CameraPose, rotmat_to_quat, write_cameras_csv
+from ..io.files import InputError, atomic_write_text, read_gray
 
 FPS = 30.0
 UNSTABLE_SPEED_DEG_S = 60.0
@@ -390,7 +390,7 @@ def find_sequences(dirs, variant: str = "both", require_labels: bool = False) ->
     ``variant``: "day" (images/), "night" (images_night/) or "both" (images_night/ where present
     counts as a second sequence with the same labels).
     """
-    from .io_utils import list_images
+    from ..io.files import list_images
     if variant not in ("day", "night", "both"):
         raise InputError(f"unknown image variant {variant!r}: choose day, night or both")
     out = []

@@ -2,10 +2,10 @@
 
 A shell around plain objects: parameters are :class:`~egoreg_ros.config.LocalizerConfig`'s
 fields (descriptions from its metadata, values read back into a LocalizerConfig); each image
-is decoded by :mod:`egoreg_ros.image_codec`, paired with the latest CameraInfo
-(:mod:`egoreg_ros.camera_info`) or the ``camera_*`` parameters, pushed through the front end
+is decoded by :mod:`egoreg_ros.io.image_codec`, paired with the latest CameraInfo
+(:mod:`egoreg_ros.io.camera_info`) or the ``camera_*`` parameters, pushed through the front end
 (pruning and the K+1 KLT window) and, if kept, offered to a
-:class:`~egoreg_ros.registration_worker.RegistrationWorker` that registers the newest
+:class:`~egoreg_ros.ros.worker.RegistrationWorker` that registers the newest
 eligible frame in its own thread, so the executor never waits for a registration. Results go
 out as ``~/pose`` (PoseWithCovarianceStamped, stamp = the image's), ``~/path`` and
 ``/diagnostics``.
@@ -35,12 +35,12 @@ from collections import deque
 from dataclasses import fields
 from typing import Callable
 
-from .camera_info import CameraInfoError, Undistorter, intrinsics_from_msg
-from .cameras import CameraPose
-from .config import LocalizerConfig
-from .image_codec import ImageDecodeError, gray_from_compressed_msg, gray_from_image_msg
-from .localizer_status import LocalizerStatus
-from .registration_worker import Frame, Outcome, RegistrationWorker
+from ..io.camera_info import CameraInfoError, Undistorter, intrinsics_from_msg
+from ..geometry import CameraPose
+from ..config import LocalizerConfig
+from ..io.image_codec import ImageDecodeError, gray_from_compressed_msg, gray_from_image_msg
+from .status import LocalizerStatus
+from .worker import Frame, Outcome, RegistrationWorker
 
 NODE_NAME = "egoreg_localizer"
 DIAGNOSTICS_PERIOD_S = 1.0
@@ -52,19 +52,19 @@ class StartupError(Exception):
 
 
 def default_localizer_factory(config: LocalizerConfig):
-    from .localizer import Localizer
+    from ..localizer import Localizer
     return Localizer(config)
 
 
 def default_frontend_factory(config: LocalizerConfig):
-    from .frontend import FrontEnd
+    from ..frontend.front_end import FrontEnd
     return FrontEnd(config)
 
 
 def _startup_errors() -> tuple:
-    from .cameras import CamerasFileError
-    from .io_utils import InputError
-    from .map.format import MapError
+    from ..geometry import CamerasFileError
+    from ..io.files import InputError
+    from ..map.format import MapError
     return (StartupError, InputError, CamerasFileError, FileNotFoundError, ValueError, MapError)
 
 
@@ -211,7 +211,7 @@ def _make_node_class():
             return self.localizer.localize(frame.gray, frame.camera, window=frame.window, name=frame.name)
 
         def _publish(self, outcome: Outcome) -> None:
-            from .ros_conversions import pose_msg, pose_stamped
+            from .conversions import pose_msg, pose_stamped
             res, cfg = outcome.result, self.config
             ok = res is not None and not outcome.error and bool(res.success)
             if ok:
@@ -238,7 +238,7 @@ def _make_node_class():
             return path
 
         def _publish_diagnostics(self) -> None:
-            from .ros_conversions import diagnostic_array
+            from .conversions import diagnostic_array
             report = self.status.report(frames=int(getattr(self.frontend, "frames", 0)),
                                         pruned=int(getattr(self.frontend, "pruned", 0)),
                                         dropped=self.worker.stats.dropped,
