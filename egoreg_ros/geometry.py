@@ -1,27 +1,21 @@
-"""Cameras and poses in the ``cameras.csv`` format shared by the data sets and poses.csv.
+"""Cameras and rotations: :class:`CameraPose` (pinhole intrinsics + world-to-camera pose),
+quaternions, rotation matrices, the skew matrix and rotation angles.
 
-Columns: ``name,width,height,fx,fy,cx,cy,qw,qx,qy,qz,tx,ty,tz``: pinhole intrinsics in the
+Conventions (those of cameras.csv, :mod:`egoreg_ros.io.cameras`): pinhole intrinsics in the
 OpenCV pixel convention (centre of the first pixel at (0, 0)) and the world-to-camera pose
-``x_cam = R(q) x_world + t``. COLMAP/pycolmap put the first pixel centre at (0.5, 0.5):
+``x_cam = R(q) x_world + t``, quaternions (qw, qx, qy, qz). COLMAP/pycolmap put the first
+pixel centre at (0.5, 0.5):
 :func:`CameraPose.to_pycolmap` and :data:`COLMAP_PIXEL_OFFSET` are the only places where
 that half pixel is added; everything else in the package uses the OpenCV convention.
 """
 from __future__ import annotations
 
-import csv
 import math
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 
 import numpy as np
 
-CAMERA_COLUMNS = ["name", "width", "height", "fx", "fy", "cx", "cy",
-                  "qw", "qx", "qy", "qz", "tx", "ty", "tz"]
 COLMAP_PIXEL_OFFSET = 0.5
-
-
-class CamerasFileError(ValueError):
-    """A cameras.csv / poses.csv that cannot be read."""
 
 
 # ---------------------------------------------------------------- rotations
@@ -54,6 +48,12 @@ def rotmat_to_quat(R) -> np.ndarray:
     q = np.array(q)
     q /= np.linalg.norm(q)
     return q if q[0] >= 0 else -q
+
+
+def skew(v) -> np.ndarray:
+    """The cross-product matrix [v]x of a 3-vector."""
+    x, y, z = np.asarray(v, dtype=np.float64).reshape(3)
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
 def rotation_angle_deg(R_a, R_b) -> float:
@@ -115,49 +115,6 @@ class CameraPose:
         return uv, z
 
     def row(self) -> list:
+        """The cameras.csv row (see :data:`egoreg_ros.io.cameras.CAMERA_COLUMNS`)."""
         return [self.name, int(self.width), int(self.height), *map(float, (self.fx, self.fy, self.cx, self.cy)),
                 *map(float, self.qvec), *map(float, self.tvec)]
-
-
-def _parse_row(row: dict, path: Path, line: int) -> CameraPose:
-    try:
-        return CameraPose(
-            name=row["name"], width=int(float(row["width"])), height=int(float(row["height"])),
-            fx=float(row["fx"]), fy=float(row["fy"]), cx=float(row["cx"]), cy=float(row["cy"]),
-            qvec=np.array([float(row[k]) for k in ("qw", "qx", "qy", "qz")]),
-            tvec=np.array([float(row[k]) for k in ("tx", "ty", "tz")]))
-    except (KeyError, TypeError, ValueError) as exc:
-        raise CamerasFileError(f"{path}:{line}: cannot read camera row ({exc!s})") from None
-
-
-def read_cameras_csv(path) -> dict[str, CameraPose]:
-    """Read a cameras.csv (or the leading columns of a poses.csv) keyed by image name."""
-    path = Path(path)
-    if not path.is_file():
-        raise CamerasFileError(f"cameras file not found: {path}")
-    with open(path, newline="") as f:
-        reader = csv.DictReader(f)
-        missing = [c for c in CAMERA_COLUMNS if c not in (reader.fieldnames or [])]
-        if missing:
-            raise CamerasFileError(f"{path}: missing columns {missing}; expected {','.join(CAMERA_COLUMNS)}")
-        cams = {}
-        for i, row in enumerate(reader, start=2):
-            cams[row["name"]] = _parse_row(row, path, i)
-    return cams
-
-
-def write_cameras_csv(path, cameras) -> None:
-    """Write cameras (iterable of CameraPose) atomically."""
-    from .io.files import atomic_write_text
-    lines = [",".join(CAMERA_COLUMNS)]
-    for c in cameras:
-        lines.append(",".join(_fmt(v) for v in c.row()))
-    atomic_write_text(path, "\n".join(lines) + "\n")
-
-
-def _fmt(v) -> str:
-    if isinstance(v, str):
-        return v
-    if isinstance(v, int):
-        return str(v)
-    return repr(float(v))

@@ -17,7 +17,8 @@ from .config import LocalizerConfig
 from .features import extractor_for_config
 from .map.format import LocalizationMap, MapError
 from .matchers import QueryFrame, matcher_for_config
-from .pose.pnp import chance_inlier_ratio, estimate_absolute_pose
+from .pose.chance import chance_inlier_ratio
+from .pose.pnp import estimate_absolute_pose
 from .frontend.window import track_strongest
 
 log = logging.getLogger(__name__)

@@ -59,7 +59,5 @@ def synthetic_xfeat_map(synthetic_scene, tmp_path_factory) -> Path:
 
 def registrable_frames(sequence_dir: Path, min_landmark_fraction: float = 0.3) -> list[str]:
     """Frames of a synthetic sequence labelled stable whose view the landmark covers enough."""
-    import csv
-    with open(sequence_dir / "labels.csv", newline="") as f:
-        return [r["name"] for r in csv.DictReader(f)
-                if r["unstable"] == "0" and float(r["landmark_fraction"]) >= min_landmark_fraction]
+    from egoreg_ros.io.labels import registrable_frames as frames
+    return frames(sequence_dir, min_landmark_fraction)

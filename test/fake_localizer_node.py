@@ -26,7 +26,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from egoreg_ros.ros import node  # noqa: E402
-from egoreg_ros.geometry import read_cameras_csv  # noqa: E402
+from egoreg_ros.io.cameras import read_cameras_csv  # noqa: E402
 
 TAG = 8  # side of the two index blocks
 

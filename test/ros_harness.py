@@ -6,8 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
-from egoreg_ros.ros.harness import (NODE_NAME, PoseCollector, ReplayRun, RosProcess, allocate_domain_id,
-    match_ground_truth, ros_env, run_replay, start_bag_play, start_node)
+from egoreg_ros.ros.harness import (  # noqa: F401  (re-exported for the tests)
+    NODE_NAME, PoseCollector, ReplayRun, RosProcess, allocate_domain_id, match_ground_truth, ros_env, run_replay,
+    start_bag_play, start_node)
 
 REPO = Path(__file__).resolve().parents[1]
 FAKE_NODE = str(Path(__file__).resolve().parent / "fake_localizer_node.py")

@@ -13,7 +13,8 @@ from scipy.spatial.transform import Rotation
 
 from egoreg_ros.io.bag import (BagError, BagWriter, bag_topics, frames_from_folder, frames_from_video,
     iter_bag_frames, iter_bag_ground_truth, write_bag)
-from egoreg_ros.geometry import CameraPose, read_cameras_csv, write_cameras_csv
+from egoreg_ros.geometry import CameraPose
+from egoreg_ros.io.cameras import read_cameras_csv, write_cameras_csv
 
 REPO = Path(__file__).resolve().parents[1]
 W, H = 80, 60

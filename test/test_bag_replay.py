@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from egoreg_ros.io.bag import frames_from_folder, write_bag
-from egoreg_ros.geometry import read_cameras_csv
+from egoreg_ros.io.cameras import read_cameras_csv
 from egoreg_ros.ros.harness import allocate_domain_id, match_ground_truth, run_replay
 
 pytest.importorskip("rclpy")

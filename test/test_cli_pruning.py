@@ -7,10 +7,10 @@ import cv2
 import numpy as np
 import pytest
 
-from egoreg_ros.geometry import read_cameras_csv
+from egoreg_ros.io.cameras import read_cameras_csv
 from egoreg_ros.cli import main
 from egoreg_ros.frontend.pruning import LinearClassifier
-from egoreg_ros.synth.street import FrameLabel, find_sequences, read_labels_csv, write_labels_csv
+from egoreg_ros.io.labels import FrameLabel, find_sequences, read_labels_csv, write_labels_csv
 
 from _synthetic import yaw_frames
 

@@ -10,7 +10,7 @@ error 0.012 m, worst 0.03 m, worst rotation 0.09 deg -> asserted: >= 90 % regist
 import numpy as np
 import pytest
 
-from egoreg_ros.geometry import read_cameras_csv
+from egoreg_ros.io.cameras import read_cameras_csv
 from egoreg_ros.config import LocalizerConfig
 from egoreg_ros.eval.accuracy import evaluate
 from egoreg_ros.localizer import Localizer
@@ -86,7 +86,7 @@ def test_fast_head_turns_are_pruned(day, walk_a):
 
 
 def _single_camera_csv(seq, path):
-    from egoreg_ros.geometry import write_cameras_csv
+    from egoreg_ros.io.cameras import write_cameras_csv
     first = read_cameras_csv(seq / "cameras.csv")["000000.png"]
     write_cameras_csv(path, [first])      # one row: the rig's calibration, for every frame
     return path
@@ -137,7 +137,7 @@ def test_retrieval_ranks_the_best_matching_photos_first(synthetic_map, walk_a):
     (ratio test, within 3 px of the GT epipolar line: an oracle independent of retrieval) is
     among the top 3 retrieved of the 14 (chance: 3/14). Measured: 15 of 17 frames."""
     from egoreg_ros.features import get_extractor
-    from egoreg_ros.io.files import read_gray
+    from egoreg_ros.io.images import read_gray
     from egoreg_ros.matchers.nearest_neighbor import ratio_test_matches
     from egoreg_ros.eval.pairs import epipolar_distances, fundamental_from_cameras
     m = LocalizationMap(synthetic_map)

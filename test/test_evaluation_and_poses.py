@@ -86,7 +86,7 @@ def test_evaluation_errors_and_recall_by_hand():
 
 
 def test_eval_cli_prints_the_table_and_plots(tmp_path):
-    from egoreg_ros.geometry import write_cameras_csv
+    from egoreg_ros.io.cameras import write_cameras_csv
     from egoreg_ros.cli import main
     R0 = np.eye(3)
     gt = [_cam(f"f{i}", R0, [i, 0, 0]) for i in range(4)]

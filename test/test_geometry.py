@@ -4,8 +4,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from egoreg_ros.pose.alignment import alignment_residuals, estimate_similarity
-from egoreg_ros.geometry import (CameraPose, CamerasFileError, quat_to_rotmat, read_cameras_csv,
-    rotmat_to_quat, write_cameras_csv)
+from egoreg_ros.geometry import CameraPose, quat_to_rotmat, rotmat_to_quat
+from egoreg_ros.io.cameras import CamerasFileError, read_cameras_csv, write_cameras_csv
 from egoreg_ros.pose.pnp import estimate_absolute_pose
 
 
@@ -111,7 +111,7 @@ def test_orientations_fix_rotation_about_a_straight_drive():
 def test_permutation_test_separates_real_poses_from_chance():
     """Random 2D-3D pairs: RANSAC still finds a pose that a few agree with, at the chance
     ratio; real correspondences diluted by 90 % random ones beat chance many times over."""
-    from egoreg_ros.pose.pnp import chance_inlier_ratio
+    from egoreg_ros.pose.chance import chance_inlier_ratio
     rng = np.random.default_rng(11)
     cam = CameraPose("q", 640, 480, 500.0, 500.0, 319.5, 239.5)
     cam_gt = cam.with_pose(rotmat_to_quat(Rotation.from_euler("y", 10, degrees=True).as_matrix()),
@@ -134,7 +134,7 @@ def test_permutation_test_separates_real_poses_from_chance():
 
 
 def test_ransac_trial_count_is_colmaps_rule():
-    from egoreg_ros.pose.pnp import ransac_trials_for
+    from egoreg_ros.pose.chance import ransac_trials_for
     # by hand: 3 x log(1 - 0.99999) / log(1 - 0.4^3) = 3 x 174.07 -> 523
     assert ransac_trials_for(0.4) == 523
     assert ransac_trials_for(0.5) == int(np.ceil(3 * np.log(1e-5) / np.log(1 - 0.125)))
@@ -145,7 +145,7 @@ def test_ransac_trial_count_is_colmaps_rule():
 def test_permutation_test_with_bounded_trials_takes_the_same_decision():
     """The localizer asks only whether chance reaches ratio / margin: with the trials that
     suffice for that (fewer), the decision is the one the full 10,000 trials give."""
-    from egoreg_ros.pose.pnp import chance_inlier_ratio
+    from egoreg_ros.pose.chance import chance_inlier_ratio
     rng = np.random.default_rng(5)
     cam = CameraPose("q", 640, 480, 500.0, 500.0, 319.5, 239.5)
     cam_gt = cam.with_pose(np.array([1.0, 0, 0, 0]), np.array([0.0, 0.0, 8.0]))

@@ -10,7 +10,7 @@ the landmark within 2 m (median 0.42 m). Asserted with margin: > 20 % with a poi
 import numpy as np
 import pytest
 
-from egoreg_ros.geometry import read_cameras_csv
+from egoreg_ros.io.cameras import read_cameras_csv
 from egoreg_ros.cli import main
 from egoreg_ros.config import LocalizerConfig
 from egoreg_ros.eval.accuracy import evaluate

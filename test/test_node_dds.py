@@ -18,7 +18,8 @@ from fake_localizer_node import FakeLocalizer  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from egoreg_ros.io.bag import BagWriter  # noqa: E402
-from egoreg_ros.geometry import CameraPose, write_cameras_csv  # noqa: E402
+from egoreg_ros.geometry import CameraPose  # noqa: E402
+from egoreg_ros.io.cameras import write_cameras_csv  # noqa: E402
 from egoreg_ros.io.image_codec import encode_compressed  # noqa: E402
 from egoreg_ros.pose.covariance import published_pose_covariance  # noqa: E402
 

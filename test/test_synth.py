@@ -12,7 +12,8 @@ import cv2
 import numpy as np
 import pytest
 
-from egoreg_ros.geometry import CameraPose, read_cameras_csv, rotation_angle_deg, rotmat_to_quat
+from egoreg_ros.geometry import CameraPose, rotation_angle_deg, rotmat_to_quat
+from egoreg_ros.io.cameras import read_cameras_csv
 from egoreg_ros.cli import main as cli_main
 from egoreg_ros.synth import generate, params as P
 from egoreg_ros.synth.render import Renderer, develop

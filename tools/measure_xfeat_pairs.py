@@ -26,7 +26,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from egoreg_ros.features import get_extractor  # noqa: E402
-from egoreg_ros.io.files import read_gray  # noqa: E402
+from egoreg_ros.io.images import read_gray  # noqa: E402
 from egoreg_ros.matchers import DbImage, QueryFrame, get_matcher  # noqa: E402
 from egoreg_ros.eval.pairs import fundamental_8point, score_matches  # noqa: E402
 

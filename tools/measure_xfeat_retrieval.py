@@ -31,9 +31,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from egoreg_ros.geometry import read_cameras_csv  # noqa: E402
+from egoreg_ros.io.cameras import read_cameras_csv  # noqa: E402
 from egoreg_ros.features import get_extractor  # noqa: E402
-from egoreg_ros.io.files import read_gray  # noqa: E402
+from egoreg_ros.io.images import read_gray  # noqa: E402
 
 
 def build_vocabulary(descs: np.ndarray, k: int, seed: int = 0) -> "faiss.Index":  # noqa: F821

@@ -21,7 +21,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from egoreg_ros.features import get_extractor  # noqa: E402
-from egoreg_ros.io.files import read_gray  # noqa: E402
+from egoreg_ros.io.images import read_gray  # noqa: E402
 from egoreg_ros.matchers import DbImage, QueryFrame, get_matcher  # noqa: E402
 
 

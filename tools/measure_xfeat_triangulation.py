@@ -25,9 +25,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from egoreg_ros.geometry import read_cameras_csv, rotation_angle_deg, quat_to_rotmat  # noqa: E402
+from egoreg_ros.io.cameras import read_cameras_csv  # noqa: E402
+from egoreg_ros.geometry import rotation_angle_deg, quat_to_rotmat  # noqa: E402
 from egoreg_ros.features import get_extractor  # noqa: E402
-from egoreg_ros.io.files import read_gray  # noqa: E402
+from egoreg_ros.io.images import read_gray  # noqa: E402
 from egoreg_ros.map.triangulation import triangulate_features  # noqa: E402
 from egoreg_ros.matchers import DbImage, QueryFrame, get_matcher  # noqa: E402
 

@@ -29,7 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io.files import InputError, atomic_write_text, read_gray
+from ..io.files import InputError, atomic_write_text
+from ..io.images import read_gray
 from ..eval.pairs import (PairScore, fundamental_8point, fundamental_from_cameras, inlier_mask, list_pairs,
     load_pair, oracle_count, random_inlier_ratio, score_matches)
 
@@ -147,7 +148,7 @@ def run_pairs(root, methods, features: FeatureCache, graph_keypoints, ratio, eig
 
 def run_video(root, methods, features: FeatureCache, graph_keypoints, window_length, offset, step, ratio,
               eig_tol=None) -> list[dict]:
-    from ..geometry import read_cameras_csv
+    from ..io.cameras import read_cameras_csv
     from ..frontend.window import tracks_through
     from ..matchers import DbImage, QueryFrame
     root = Path(root)

@@ -34,7 +34,8 @@ def run(args) -> int:
 
     from ..config import LocalizerConfig
     from ..frontend.front_end import FrontEnd
-    from ..synth.street import find_sequences, iter_frames, precision_recall
+    from ..io.labels import find_sequences, iter_frames
+    from ..eval.pruning import precision_recall
     if args.threads > 0:
         cv2.setNumThreads(args.threads)
     seqs = find_sequences(args.sequences, args.images)

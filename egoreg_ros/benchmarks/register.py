@@ -52,9 +52,10 @@ def protocol_split(names: list[str], protocol: str) -> tuple[list[str], list[str
 
 
 def run(args) -> int:
-    from ..geometry import read_cameras_csv
+    from ..io.cameras import read_cameras_csv
     from ..eval.accuracy import evaluate, format_table
-    from ..io.files import InputError, list_images
+    from ..io.files import InputError
+    from ..io.images import list_images
     from ..localizer import Localizer
     from ..map.build import MapBuildOptions, build_map
     from ..map.format import LocalizationMap

@@ -23,7 +23,8 @@ import time
 import cv2
 import numpy as np
 
-from ..io.files import InputError, atomic_write_text, list_images, read_gray
+from ..io.files import InputError, atomic_write_text
+from ..io.images import list_images, read_gray
 
 log = logging.getLogger(__name__)
 

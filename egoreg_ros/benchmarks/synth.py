@@ -16,7 +16,6 @@ unstable threshold rests on). Figures go to docs/BENCHMARKS.md.
 """
 from __future__ import annotations
 
-import csv
 import json
 import time
 from pathlib import Path
@@ -24,8 +23,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..geometry import CameraPose, read_cameras_csv
-from ..io.files import InputError, read_gray
+from ..geometry import CameraPose
+from ..io.cameras import read_cameras_csv
+from ..io.files import InputError
+from ..io.images import read_gray
+from ..io.labels import read_labels_csv
 
 
 def fundamental_from_poses(c1: CameraPose, c2: CameraPose) -> np.ndarray:
@@ -91,18 +93,17 @@ def blur_curve(sift, seq: Path, photos: dict, data: Path, px: float) -> dict:
     """GT-consistent matches of every day frame with the best of the 3 photos looking most
     the same way, binned by the frame's blur_px label: what motion blur does to SIFT."""
     gt = read_cameras_csv(seq / "cameras.csv")
-    with open(seq / "labels.csv", newline="") as f:
-        labels = list(csv.DictReader(f))
+    labels = read_labels_csv(seq / "labels.csv")
     names = sorted(photos)
     axes = np.array([photos[n].R[2] for n in names])
     centres = np.array([photos[n].center for n in names])
     per_bin = {i: [] for i in range(len(BLUR_BINS) - 1)}
-    for r in labels:
-        cam = gt[r["name"]]
+    for r in labels.values():
+        cam = gt[r.name]
         score = axes @ cam.R[2] - 0.02 * np.linalg.norm(centres - cam.center, axis=1)
-        best = max(_score(sift, seq / "images" / r["name"], cam, data / "images" / names[k], photos[names[k]], px)[1]
+        best = max(_score(sift, seq / "images" / r.name, cam, data / "images" / names[k], photos[names[k]], px)[1]
                    for k in np.argsort(-score)[:3])
-        b = int(np.searchsorted(BLUR_BINS, float(r["blur_px"]), side="right") - 1)
+        b = int(np.searchsorted(BLUR_BINS, r.blur_px, side="right") - 1)
         per_bin[b].append(best)
     out = {"what": f"{seq.name} images: GT-consistent matches with the best photo vs blur_px"}
     for i, v in per_bin.items():
@@ -131,9 +132,8 @@ def run_benchmark(data: Path, px: float = 3.0, ratio: float = 0.8, frames_per_se
             for a, b in zip(names[1::2], names[0::2])]))
     for seq in sorted((data / "sequences").iterdir()) if (data / "sequences").is_dir() else []:
         gt = read_cameras_csv(seq / "cameras.csv")
-        with open(seq / "labels.csv", newline="") as f:
-            labels = list(csv.DictReader(f))
-        stable = [r["name"] for r in labels if r["unstable"] == "0"]
+        labels = list(read_labels_csv(seq / "labels.csv").values())
+        stable = [r.name for r in labels if not r.unstable]
         probe = stable[::max(1, len(stable) // frames_per_sequence)][:frames_per_sequence]
         for cond in ("images", "images_night"):
             best = []
@@ -144,9 +144,9 @@ def run_benchmark(data: Path, px: float = 3.0, ratio: float = 0.8, frames_per_se
             res = _summary(f"{seq.name} {cond} frame vs best day photo", best)
             res["keypoints_median"] = float(kp)
             out["results"].append(res)
-        blur_px = np.array([float(r["blur_px"]) for r in labels])
-        speed = np.array([float(r["angular_speed_deg_s"]) for r in labels])
-        unstable = np.array([int(r["unstable"]) for r in labels], bool)
+        blur_px = np.array([r.blur_px for r in labels])
+        speed = np.array([r.angular_speed_deg_s for r in labels])
+        unstable = np.array([r.unstable for r in labels], bool)
         if blur:
             out["results"].append(blur_curve(sift, seq, photos, data, px))
         out["results"].append({"what": f"{seq.name} labels", "frames": len(labels),

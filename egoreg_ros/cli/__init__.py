@@ -39,7 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def user_errors() -> tuple:
-    from ..geometry import CamerasFileError
+    from ..io.cameras import CamerasFileError
     from ..io.files import InputError
     from ..map.format import MapError
     return (CliError, InputError, CamerasFileError, MapError, FileNotFoundError)

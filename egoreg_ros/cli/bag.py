@@ -74,8 +74,8 @@ def _parse_intrinsics(text: str):
 
 def _write(args) -> int:
     from ..io.bag import frames_from_folder, frames_from_video, video_rate, write_bag
-    from ..geometry import read_cameras_csv
-    from ..io.files import list_images
+    from ..io.cameras import read_cameras_csv
+    from ..io.images import list_images
 
     if args.cameras and args.intrinsics:
         raise CliError("give --cameras or --intrinsics, not both")

@@ -26,14 +26,6 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _registrable_frames(labels_csv: Path, min_landmark_fraction: float = 0.3) -> list[str]:
-    """Frames not labelled unstable whose view the landmark covers by at least the fraction."""
-    import csv
-    with open(labels_csv, newline="") as f:
-        return [r["name"] for r in csv.DictReader(f)
-                if r["unstable"] == "0" and float(r["landmark_fraction"]) >= min_landmark_fraction]
-
-
 def _is_current_synth(data: Path, seed: int) -> bool:
     """A data set written by this version of the generator with this seed."""
     import json
@@ -52,12 +44,13 @@ def _map_has(map_dir: Path, kinds: list) -> bool:
 
 
 def run(args) -> int:
-    from ..geometry import read_cameras_csv
+    from ..io.cameras import read_cameras_csv
     from ..config import LocalizerConfig
     from ..eval.accuracy import evaluate, format_table
     from ..localizer import Localizer
     from ..map.build import MapBuildOptions, build_map
     from ..map.format import LocalizationMap
+    from ..io.labels import registrable_frames
     from ..io.poses import PoseLogWriter, read_poses_csv
     from ..registration import intrinsics_lookup, register_frames
     from ..io.sources import image_folder_frames
@@ -95,7 +88,7 @@ def run(args) -> int:
     seq = sorted(p for p in (data / "sequences").iterdir() if p.is_dir())[0]
     gt = read_cameras_csv(seq / "cameras.csv")
     rows, rows_in_view = [], []
-    in_view = _registrable_frames(seq / "labels.csv")
+    in_view = registrable_frames(seq)
     print(f"[3/4] registering sequence {seq.name} ({len(gt)} frames at 30 Hz) by day and by night", flush=True)
     for cond, folder in (("day", "images"), ("night", "images_night")):
         for m in methods:

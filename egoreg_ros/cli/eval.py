@@ -19,18 +19,13 @@ def run(args) -> int:
     import json
     from pathlib import Path
 
-    from ..geometry import read_cameras_csv
+    from ..io.cameras import read_cameras_csv
     from ..eval.accuracy import evaluate, format_table, plot_cumulative
-    from ..io.files import InputError
+    from ..io.images import read_names_file
     from ..io.poses import read_poses_csv
 
     gt = read_cameras_csv(args.gt)
-    names = None
-    if args.names_file:
-        f = Path(args.names_file)
-        if not f.is_file():
-            raise InputError(f"list file not found: {f}")
-        names = [ln.strip() for ln in f.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
+    names = read_names_file(args.names_file) if args.names_file else None
     evals = {}
     for p in args.poses:
         evals[Path(p).stem if len(args.poses) > 1 else "poses"] = evaluate(gt, read_poses_csv(p), names)

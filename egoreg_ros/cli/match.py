@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from ..config import LocalizerConfig
-from ..io.files import InputError, atomic_write_text, list_images, read_gray
+from ..io.files import InputError, atomic_write_text
+from ..io.images import list_images, read_gray
 from ..frontend.window import tracks_through
 
 log = logging.getLogger(__name__)

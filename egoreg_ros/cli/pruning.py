@@ -66,7 +66,7 @@ def register(sub) -> None:
 def sequence_features(seq):
     """(X, y) of one labelled sequence: features of every frame but the first (it has no flow)."""
     from ..frontend.pruning import pruning_features
-    from ..synth.street import iter_frames
+    from ..io.labels import iter_frames
     X, y, prev = [], [], None
     for name, img in iter_frames(seq):
         if prev is not None:
@@ -80,7 +80,8 @@ def sequence_features(seq):
 
 def _train(args) -> int:
     from ..frontend.pruning import LinearClassifier, N_FEATURES
-    from ..synth.street import find_sequences, precision_recall
+    from ..io.labels import find_sequences
+    from ..eval.pruning import precision_recall
     seqs = find_sequences(args.sequences, args.images, require_labels=True)
     Xs, ys, parts = [], [], []
     for seq in seqs:
@@ -110,7 +111,7 @@ def _train(args) -> int:
 def evaluate(seqs, model_path=None, threshold=None, size=None):
     """Run a fresh FramePruner over each sequence: per-sequence rows of decisions and timings."""
     from ..frontend.pruning import FramePruner
-    from ..synth.street import iter_frames
+    from ..io.labels import iter_frames
     results = []
     for seq in seqs:
         pruner = FramePruner(model_path or None, threshold)
@@ -125,7 +126,8 @@ def evaluate(seqs, model_path=None, threshold=None, size=None):
 
 
 def _eval(args) -> int:
-    from ..synth.street import find_sequences, precision_recall
+    from ..io.labels import find_sequences
+    from ..eval.pruning import precision_recall
     if args.threshold is not None and not 0.0 < args.threshold < 1.0:
         raise CliError(f"--threshold must be in (0, 1), got {args.threshold}")
     seqs = find_sequences(args.sequences, args.images)

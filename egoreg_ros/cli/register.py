@@ -35,11 +35,11 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from ..geometry import read_cameras_csv
+    from ..io.cameras import read_cameras_csv
     from ..localizer import Localizer
     from ..io.poses import PoseLogWriter
     from ..registration import intrinsics_lookup, register_frames
-    from ..io.files import list_images
+    from ..io.images import list_images
     from ..io.sources import bag_frames, image_folder_frames, video_frames
 
     base = LocalizerConfig.from_yaml(args.config) if args.config else None

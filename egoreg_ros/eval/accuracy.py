@@ -64,7 +64,7 @@ def evaluate(gt: dict, estimates: dict, names=None) -> Evaluation:
     names = list(names) if names is not None else list(estimates)
     no_gt = [n for n in names if n not in gt]
     if no_gt:
-        from ..geometry import CamerasFileError
+        from ..io.cameras import CamerasFileError
         raise CamerasFileError(f"no ground truth for {len(no_gt)} frame(s): {', '.join(no_gt[:5])}")
     ev = Evaluation(names)
     for n in names:

@@ -22,7 +22,8 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..io.files import InputError, read_gray
+from ..io.files import InputError
+from ..io.images import read_gray
 
 INLIER_PX = 4.0
 SUCCESS_PX = 10.0

@@ -34,7 +34,8 @@ from .camera_info import CameraInfoError, Intrinsics, Undistorter, camera_info_f
 from ..geometry import CameraPose
 from .image_codec import (COMPRESSED_FORMATS, WRITABLE_ENCODINGS, ImageDecodeError, byte_array,
     encode_compressed, encode_image, gray_from_compressed_msg, gray_from_image_msg)
-from .files import InputError, list_images
+from .files import InputError
+from .images import list_images
 from ..pose.covariance import world_pose
 
 log = logging.getLogger(__name__)

@@ -18,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..geometry import CAMERA_COLUMNS, CameraPose, CamerasFileError
+from .cameras import CAMERA_COLUMNS, CamerasFileError
+from ..geometry import CameraPose
 from .files import InputError
 
 COV_COLUMNS = [f"cov_{i}_{j}" for i in range(6) for j in range(6)]

@@ -13,7 +13,8 @@ from typing import Iterator
 import numpy as np
 
 from ..geometry import CameraPose
-from .files import InputError, list_images, read_gray
+from .files import InputError
+from .images import list_images, read_gray
 
 
 @dataclass

@@ -18,10 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..geometry import COLMAP_PIXEL_OFFSET, CameraPose, read_cameras_csv, rotmat_to_quat
+from ..geometry import COLMAP_PIXEL_OFFSET, CameraPose, rotmat_to_quat
+from ..io.cameras import read_cameras_csv
 from ..features import get_extractor
 from ..features.sift import to_colmap_uint8
-from ..io.files import InputError, list_images, read_gray
+from ..io.files import InputError
+from ..io.images import list_images, read_gray
 from .format import MapError, MapWriter
 
 log = logging.getLogger(__name__)

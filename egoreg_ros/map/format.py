@@ -34,7 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..geometry import CameraPose, read_cameras_csv, write_cameras_csv
+from ..geometry import CameraPose
+from ..io.cameras import read_cameras_csv, write_cameras_csv
 from ..features.base import Features
 from ..matchers.base import DbImage
 

@@ -24,8 +24,7 @@ from itertools import combinations
 import numpy as np
 
 from ..features.base import Features
-
-COLMAP_PIXEL_OFFSET = 0.5
+from ..geometry import COLMAP_PIXEL_OFFSET, skew
 
 
 @dataclass
@@ -51,10 +50,6 @@ class TriangulatedPoints:
         return int(sum(int(np.count_nonzero(v >= 0)) for v in self.point3D_ids.values()))
 
 
-def _skew(t: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
-
-
 def epipolar_errors_px(reconstruction, image_id1: int, image_id2: int,
                        kp1: np.ndarray, kp2: np.ndarray) -> np.ndarray:
     """Sampson distances (pixels) of correspondences kp1[i] <-> kp2[i] (COLMAP pixels) under
@@ -65,7 +60,7 @@ def epipolar_errors_px(reconstruction, image_id1: int, image_id2: int,
     t = np.asarray(rel.translation, np.float64)
     if np.linalg.norm(t) < 1e-12:
         return np.full(len(kp1), np.nan)
-    E = _skew(t / np.linalg.norm(t)) @ np.asarray(rel.rotation.matrix(), np.float64)
+    E = skew(t / np.linalg.norm(t)) @ np.asarray(rel.rotation.matrix(), np.float64)
     x1 = np.c_[cam1.cam_from_img(np.asarray(kp1, np.float64)), np.ones(len(kp1))]
     x2 = np.c_[cam2.cam_from_img(np.asarray(kp2, np.float64)), np.ones(len(kp2))]
     Ex1 = x1 @ E.T

@@ -34,16 +34,11 @@ import math
 
 import numpy as np
 
-from ..geometry import quat_to_rotmat, rotmat_to_quat
+from ..geometry import quat_to_rotmat, rotmat_to_quat, skew
 
 # pycolmap.AbsolutePoseRefinementOptions().loss_function_scale: the Cauchy loss scale of the
 # pose refinement (checked against pycolmap by the tests).
 PYCOLMAP_LOSS_SCALE_PX = 1.0
-
-
-def skew(v) -> np.ndarray:
-    x, y, z = np.asarray(v, dtype=np.float64)
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
 def rotvec_to_matrix(v) -> np.ndarray:

@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..geometry import quat_to_rotmat, rotation_angle_deg
+
 PACKAGE_ROOT = Path(__file__).resolve().parents[2]   # the folder holding egoreg_ros/
 NODE_NAME = "egoreg_localizer"
 DIAG_WAIT_S = 1.2   # a little over one diagnostics period, so the final counters are seen
@@ -336,11 +338,6 @@ def worker_idle(diag: ReceivedDiagnostics) -> bool:
     return v["registrations"] + v["frames_dropped"] >= v["frames_front_end"] - v["frames_pruned"]
 
 
-def rotation_error_deg(qa, qb) -> float:
-    d = abs(float(np.dot(np.asarray(qa) / np.linalg.norm(qa), np.asarray(qb) / np.linalg.norm(qb))))
-    return float(np.degrees(2 * np.arccos(min(1.0, d))))
-
-
 def match_ground_truth(poses: list[ReceivedPose], ground_truth: dict) -> dict:
     """Per published pose with a ground truth of the same stamp: position (m) and rotation (deg) errors."""
     pos, rot, unmatched = [], [], 0
@@ -350,7 +347,7 @@ def match_ground_truth(poses: list[ReceivedPose], ground_truth: dict) -> dict:
             unmatched += 1
             continue
         pos.append(float(np.linalg.norm(p.position - gt[0])))
-        rot.append(rotation_error_deg(p.qvec, gt[1]))
+        rot.append(rotation_angle_deg(quat_to_rotmat(p.qvec), quat_to_rotmat(gt[1])))
     n_gt = len(ground_truth)
     return {"position_m": np.array(pos), "rotation_deg": np.array(rot), "unmatched": unmatched,
             "registered_fraction": len(pos) / n_gt if n_gt else 0.0}

@@ -62,7 +62,7 @@ def default_frontend_factory(config: LocalizerConfig):
 
 
 def _startup_errors() -> tuple:
-    from ..geometry import CamerasFileError
+    from ..io.cameras import CamerasFileError
     from ..io.files import InputError
     from ..map.format import MapError
     return (StartupError, InputError, CamerasFileError, FileNotFoundError, ValueError, MapError)

@@ -45,8 +45,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..geometry import CameraPose, write_cameras_csv
+from ..geometry import CameraPose
+from ..io.cameras import write_cameras_csv
 from ..io.files import InputError, atomic_write_text
+from ..io.labels import FrameLabel, write_labels_csv
 from . import params as P
 from .render import Renderer, develop
 from .scene import build_scene
@@ -156,7 +158,7 @@ def _photo_job(i: int) -> None:
     _write_image(J.root / "images_night" / cam.name, develop(r.night, P.NIGHT, _exposure(rng, P.NIGHT), rng), q)
 
 
-def _frame_job(j: int, i: int) -> tuple[CameraPose, str]:
+def _frame_job(j: int, i: int) -> tuple[CameraPose, FrameLabel]:
     """Render frame i of sequence j by day and night; return its GT camera and label row."""
     J = _JOBS
     seq = J.sequences[j]
@@ -178,7 +180,7 @@ def _frame_job(j: int, i: int) -> tuple[CameraPose, str]:
     _write_image(seq.folder / "images_night" / fname, develop(r.night, P.NIGHT, seq.exposure_night, rng))
     speed = seq.traj.angular_speed_deg_s(t)
     frac = landmark_fraction(J.renderer, cam)
-    return cam, f"{fname},{int(blur > m.unstable_blur_px)},{speed:.3f},{blur:.3f},{frac:.3f}"
+    return cam, FrameLabel(fname, int(blur > m.unstable_blur_px), speed, blur, frac)
 
 
 def landmark_fraction(renderer: Renderer, cam: CameraPose) -> float:
@@ -269,10 +271,8 @@ def _build(root: Path, opts: P.SynthOptions, workers: int) -> None:
     seq_info = []
     for j, seq in enumerate(sequences):
         write_cameras_csv(seq.folder / "cameras.csv", cams[j])
-        atomic_write_text(seq.folder / "labels.csv",
-                          "name,unstable,angular_speed_deg_s,blur_px,landmark_fraction\n"
-                          + "\n".join(rows[j]) + "\n")
-        n_unstable = sum(int(r.split(",")[1]) for r in rows[j])
+        write_labels_csv(seq.folder / "labels.csv", rows[j])
+        n_unstable = sum(r.unstable for r in rows[j])
         log.info("%s: %d frames, %d unstable, %d fast head turns", seq.name, len(rows[j]), n_unstable,
                  len(seq.traj.turns))
         seq_info.append({"name": seq.name, "frames": opts.frames, "fps": opts.motion.fps,

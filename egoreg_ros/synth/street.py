@@ -1,4 +1,10 @@
-"""Labelled head-motion sequences for training and testing the pruning classifier.
+"""A second, lightweight renderer: labelled head-motion sequences in a textured street.
+
+Where ``egoreg synth`` renders the landmark (:mod:`egoreg_ros.synth.dataset`), this renders a
+cheap scene whose camera motion is given exactly (a chosen yaw-rate profile, standing, walking
+or riding), for the front-end tests and ``egoreg pruning make-training-data``. Its labels
+follow the same rule as ``egoreg synth`` (``blur_px`` above
+``MotionParams.unstable_blur_px``), so data from either trains the same classifier.
 
 A head-mounted pinhole camera in a street: two textured walls, a textured ground plane and,
 above the walls, a 360-degree cylindrical panorama at infinity as the sky. Textures are a
@@ -11,11 +17,11 @@ rendered physically: a frame is the mean of sub-frame views over its exposure ti
 (log-uniform in 1/1000..1/50 s per sequence). Each frame is labelled by construction:
 
 * ``angular_speed_deg_s``: rotation angle from the previous frame x frame rate (30 Hz);
-* ``blur_px``: the median (over the frame) image path a scene point sweeps during the exposure;
-* ``unstable`` = 1 when angular speed >= :data:`UNSTABLE_SPEED_DEG_S` (60) or blur >=
-  :data:`UNSTABLE_BLUR_PX` (5 px).
+* ``blur_px``: the largest (over a grid of the frame) image path a scene point sweeps during
+  the exposure, as ``egoreg synth`` defines it;
+* ``unstable`` = 1 when blur_px > :data:`UNSTABLE_BLUR_PX` (``egoreg synth``'s threshold).
 
-So a sharp frame of a fast ride (large parallax flow, no rotation) is stable, a fast head
+So a sharp frame of a fast ride (parallax flow, little rotation) is stable, a fast head
 turn is not. ``images_night/`` holds the same frames darkened with sensor noise (same
 labels). Output layout, as ``egoreg synth`` writes it: ``<seq>/images/``, ``images_night/``,
 ``cameras.csv`` (world-to-camera poses) and ``labels.csv``. Deterministic for a given seed
@@ -23,30 +29,21 @@ and source image.
 """
 from __future__ import annotations
 
-import csv
 import math
-from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from ..geometry import CameraPose, rotmat_to_quat, write_cameras_csv
-from ..io.files import InputError, atomic_write_text, read_gray
+from ..geometry import CameraPose, rotmat_to_quat
+from ..io.cameras import write_cameras_csv
+from ..io.images import read_gray
+from ..io.labels import FrameLabel, write_labels_csv
+from .params import MotionParams
 
 FPS = 30.0
-UNSTABLE_SPEED_DEG_S = 60.0
-UNSTABLE_BLUR_PX = 5.0
-LABEL_COLUMNS = ["name", "unstable", "angular_speed_deg_s", "blur_px"]
+UNSTABLE_BLUR_PX = MotionParams().unstable_blur_px   # one rule for every generator
 SUBSTEPS_PER_FRAME = 16  # motion is integrated at 480 Hz
-
-
-@dataclass
-class FrameLabel:
-    name: str
-    unstable: int
-    angular_speed_deg_s: float
-    blur_px: float
 
 
 # ---------------------------------------------------------------- textures
@@ -224,8 +221,7 @@ class StreetCamera:
     def sample_paths(self, poses) -> tuple[float, float]:
         """Motion-blur length of a frame, (median, max) over a 9x9 grid of sample pixels of the
         last pose of the image path (pixels) that the scene point seen there sweeps over the
-        poses (R_cw, pos) of one exposure. The label uses the median: under forward motion the
-        ground at the image corners streaks while most of the frame stays sharp."""
+        poses (R_cw, pos) of one exposure."""
         R_end, p_end = poses[-1]
         d = self.samples @ R_end.T
         t, kind = self._hit(d[:, 0], d[:, 1], d[:, 2], p_end)
@@ -244,14 +240,15 @@ class StreetCamera:
 def render_frames(cam: StreetCamera, angles: np.ndarray, positions: np.ndarray, exposure: float):
     """Yield (frame, R_cw, position, angular_speed_deg_s, blur_px) per frame for sub-frame-rate
     head angles (yaw, pitch, roll) and positions; frame i is exposed until sub-step
-    (i + 1) * SUBSTEPS_PER_FRAME, over ``exposure`` seconds."""
+    (i + 1) * SUBSTEPS_PER_FRAME, over ``exposure`` seconds. blur_px: the longest streak
+    (``egoreg synth``'s definition)."""
     sub_dt = 1.0 / (FPS * SUBSTEPS_PER_FRAME)
     n_frames = (len(angles) - 1) // SUBSTEPS_PER_FRAME
     n_exp = max(1, int(round(exposure / sub_dt)))
     for i in range(n_frames):
         k_end = (i + 1) * SUBSTEPS_PER_FRAME
         poses = [(camera_to_world(*angles[k]), positions[k]) for k in range(max(0, k_end - n_exp), k_end + 1)]
-        blur_px, blur_max = cam.sample_paths(poses)
+        _, blur_max = cam.sample_paths(poses)
         # render about one sub-view per pixel of the longest streak (at least the exposure's end)
         n_views = int(np.clip(math.ceil(blur_max), 1, len(poses)))
         pick = np.unique(np.linspace(0, len(poses) - 1, n_views).round().astype(int))
@@ -263,7 +260,7 @@ def render_frames(cam: StreetCamera, angles: np.ndarray, positions: np.ndarray, 
         R_prev = camera_to_world(*angles[k_end - SUBSTEPS_PER_FRAME])
         cosang = (np.trace(R_prev.T @ R_now) - 1) / 2
         speed = math.degrees(math.acos(float(np.clip(cosang, -1, 1)))) * FPS if i > 0 else 0.0
-        yield frame, R_now, p_now, speed, blur_px
+        yield frame, R_now, p_now, speed, blur_max
 
 
 def random_street(rng: np.random.Generator, size=(640, 480), focal: float = 450.0, source=None) -> StreetCamera:
@@ -310,7 +307,7 @@ def make_sequence(out_dir, seed: int, n_frames: int = 150, size=(640, 480), foca
         _write_jpeg(out / "images" / name, frame)
         if night:
             _write_jpeg(out / "images_night" / name, _night(frame, night_gain, night_noise, rng))
-        unstable = int(speed >= UNSTABLE_SPEED_DEG_S or blur_px >= UNSTABLE_BLUR_PX)
+        unstable = int(blur_px > UNSTABLE_BLUR_PX)
         labels.append(FrameLabel(name, unstable, speed, blur_px))
         R_wc = R_cw.T
         cameras.append(CameraPose(name, size[0], size[1], focal, focal, cx, cy,
@@ -333,115 +330,3 @@ def _write_jpeg(path: Path, img: np.ndarray) -> None:
     if not ok:
         raise RuntimeError(f"cannot encode {path}")
     path.write_bytes(buf.tobytes())
-
-
-# ---------------------------------------------------------------- labels.csv
-def write_labels_csv(path, labels) -> None:
-    lines = [",".join(LABEL_COLUMNS)]
-    lines += [f"{l.name},{l.unstable},{l.angular_speed_deg_s:.3f},{l.blur_px:.3f}" for l in labels]
-    atomic_write_text(path, "\n".join(lines) + "\n")
-
-
-def read_labels_csv(path) -> dict[str, FrameLabel]:
-    """labels.csv -> {image name: FrameLabel}; InputError on a missing or malformed file."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"labels file not found: {path}")
-    with open(path, newline="") as f:
-        reader = csv.DictReader(f)
-        missing = [c for c in LABEL_COLUMNS if c not in (reader.fieldnames or [])]
-        if missing:
-            raise InputError(f"{path}: missing columns {missing}; expected {','.join(LABEL_COLUMNS)}")
-        out = {}
-        for line, row in enumerate(reader, start=2):
-            try:
-                unstable = int(row["unstable"])
-                if unstable not in (0, 1):
-                    raise ValueError("unstable must be 0 or 1")
-                out[row["name"]] = FrameLabel(row["name"], unstable, float(row["angular_speed_deg_s"]),
-                                              float(row["blur_px"]))
-            except (TypeError, ValueError) as exc:
-                raise InputError(f"{path}:{line}: bad label row ({exc})") from None
-    return out
-
-
-# ---------------------------------------------------------------- sequences on disk
-IMAGE_VARIANTS = {"day": "images", "night": "images_night"}
-
-
-@dataclass
-class LabelledSequence:
-    """One image sequence of a sequence folder (``images/`` or ``images_night/``)."""
-    name: str                          # "<folder>" or "<folder>/night"
-    image_dir: Path
-    names: list[str]                   # sorted image names
-    labels: dict[str, FrameLabel] | None
-
-    def unstable(self) -> np.ndarray | None:
-        if self.labels is None:
-            return None
-        return np.array([self.labels[n].unstable for n in self.names], dtype=np.int64)
-
-
-def find_sequences(dirs, variant: str = "both", require_labels: bool = False) -> list[LabelledSequence]:
-    """Sequences under each of ``dirs``: a sequence folder itself (it has ``images/``), or a
-    folder of sequence folders (also ``DIR/sequences/*``, the layout ``egoreg synth`` writes).
-
-    ``variant``: "day" (images/), "night" (images_night/) or "both" (images_night/ where present
-    counts as a second sequence with the same labels).
-    """
-    from ..io.files import list_images
-    if variant not in ("day", "night", "both"):
-        raise InputError(f"unknown image variant {variant!r}: choose day, night or both")
-    out = []
-    for d in dirs:
-        d = Path(d)
-        if not d.is_dir():
-            raise InputError(f"sequence folder not found: {d}")
-        if (d / "images").is_dir():
-            folders = [d]
-        else:
-            base = d / "sequences" if (d / "sequences").is_dir() else d
-            folders = sorted(p for p in base.iterdir() if (p / "images").is_dir())
-            if not folders:
-                raise InputError(f"{d}: neither a sequence folder (no images/) nor a folder of sequences")
-        for folder in folders:
-            labels_path = folder / "labels.csv"
-            labels = read_labels_csv(labels_path) if labels_path.is_file() else None
-            if labels is None and require_labels:
-                raise InputError(f"{folder}: no labels.csv (columns {','.join(LABEL_COLUMNS)})")
-            wanted = ["day", "night"] if variant == "both" else [variant]
-            for v in wanted:
-                image_dir = folder / IMAGE_VARIANTS[v]
-                if not image_dir.is_dir():
-                    if variant == "both" and v == "night":
-                        continue
-                    raise InputError(f"{folder}: no {IMAGE_VARIANTS[v]}/ folder")
-                names = list_images(image_dir)
-                if labels is not None:
-                    missing = [n for n in names if n not in labels]
-                    if missing:
-                        raise InputError(f"{labels_path}: no label for {len(missing)} image(s) of "
-                                         f"{image_dir}: {', '.join(missing[:5])}")
-                name = folder.name if v == "day" else f"{folder.name}/night"
-                out.append(LabelledSequence(name, image_dir, names, labels))
-    return out
-
-
-def iter_frames(seq: LabelledSequence, size=None):
-    """(name, grey frame) in order; ``size`` = (width, height) resizes every frame."""
-    for n in seq.names:
-        img = read_gray(seq.image_dir / n)
-        if size is not None and (img.shape[1], img.shape[0]) != tuple(size):
-            img = cv2.resize(img, tuple(size), interpolation=cv2.INTER_AREA)
-        yield n, img
-
-
-def precision_recall(unstable_true, pruned) -> dict:
-    """Precision and recall of the unstable class (pruned = predicted unstable)."""
-    t = np.asarray(unstable_true, dtype=bool)
-    p = np.asarray(pruned, dtype=bool)
-    tp, fp, fn = int(np.sum(t & p)), int(np.sum(~t & p)), int(np.sum(t & ~p))
-    return {"tp": tp, "fp": fp, "fn": fn, "tn": int(np.sum(~t & ~p)),
-            "precision": tp / (tp + fp) if tp + fp else float("nan"),
-            "recall": tp / (tp + fn) if tp + fn else float("nan")}

@@ -1,0 +1,50 @@
+"""Images on disk: reading with clear errors, folders of images and ``--list`` files of names."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .files import InputError
+
+IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
+
+
+def read_gray(path) -> np.ndarray:
+    """Read an image as 8-bit grey; raise InputError if missing, empty or corrupt."""
+    import cv2
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"image not found: {path}")
+    data = np.fromfile(str(path), dtype=np.uint8)
+    if data.size == 0:
+        raise InputError(f"image file is empty: {path}")
+    img = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE)
+    if img is None or img.size == 0:
+        raise InputError(f"cannot decode image (corrupt or unsupported format): {path}")
+    return img
+
+
+def list_images(folder, names_file=None) -> list[str]:
+    """Sorted image file names in ``folder``, or the names listed in ``names_file`` (one per line)."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError(f"image folder not found: {folder}")
+    if names_file is not None:
+        names = read_names_file(names_file)
+        missing = [n for n in names if not (folder / n).is_file()]
+        if missing:
+            raise InputError(f"{len(missing)} listed image(s) not in {folder}: {', '.join(missing[:5])}")
+    else:
+        names = sorted(p.name for p in folder.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS)
+    if not names:
+        raise InputError(f"no images in {folder}")
+    return names
+
+
+def read_names_file(path) -> list[str]:
+    """The image names of a ``--list`` file: one per line; blank lines and ``#`` comments skipped."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"list file not found: {path}")
+    return [ln.strip() for ln in path.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
