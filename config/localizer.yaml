@@ -62,6 +62,53 @@ egoreg_localizer:
     # Track in local-contrast-normalised frames (LK assumes constant brightness, which night frames
     # break).
     klt_normalize_contrast: true
+    # When every frame has been pruned for this long (seconds), still keep the best frame of the run
+    # for registration (0: never).
+    pruning_fallback_s: 1.0
+    # Track the pose between registrations (KLT + motion-only PnP), so that every frame gets a pose;
+    # `egoreg register --track` offline.
+    track: true
+    # 2D-3D correspondences tracked from frame to frame (a registration's inliers, then replenished
+    # from the map).
+    track_max_points: 150
+    # Tracking is lost below this many PnP inliers.
+    track_min_points: 12
+    # Tracked-point noise (pixels, 1 sigma) that scales a tracked pose's covariance.
+    track_noise_px: 1.0
+    # Position drift of tracking (m per sqrt(s) since the last registration) added to the
+    # covariance.
+    track_drift_m: 0.05
+    # Rotation drift of tracking (deg per sqrt(s) since the last registration) added to the
+    # covariance.
+    track_drift_deg: 1.0
+    # When fewer than this fraction of track_max_points are tracked, the next registration slot
+    # replenishes the set from the map around the tracked pose (guided matching) instead of a full
+    # registration (0: never).
+    replenish_below: 0.5
+    # Guided matching: search radius around a projected map point (pixels).
+    replenish_radius_px: 12.0
+    # Gate: a registration whose position differs from the tracked pose by more than this squared
+    # Mahalanobis distance (both covariances; chi^2 3 dof 99.9 %) is held back until a second
+    # registration confirms it.
+    gate_mahalanobis: 16.27
+    # Gate: differences below this (m) pass whatever the covariances.
+    gate_min_position_m: 0.25
+    # Gate: a registration more than this (m) from the tracked pose is held back.
+    gate_max_position_m: 1.0
+    # Gate: a registration more than this (deg) from the tracked pose is held back.
+    gate_max_rotation_deg: 10.0
+    # Fastest plausible camera motion (m/s): consecutive published poses, and two registrations that
+    # confirm each other, never differ by more.
+    max_head_speed_m_s: 3.0
+    # Fastest plausible head turn (deg/s), as max_head_speed_m_s.
+    max_head_rate_deg_s: 400.0
+    # Cold start (and after tracking was lost for longer than lost_recovery_s): publish only once a
+    # second independent registration confirms the first (false starts ~0 instead of the chance
+    # test's rate).
+    cold_start_confirm: true
+    # After tracking was lost, a registration within reach of the last pose (max head speed) is
+    # accepted alone during this long (seconds).
+    lost_recovery_s: 2.0
     # sensor_msgs/Image topic.
     image_topic: "/camera/image_raw"
     # Subscribe to <image_topic>/compressed (sensor_msgs/CompressedImage) instead of raw images.

@@ -59,6 +59,38 @@ class LocalizerConfig:
     klt_fb_max_error_px: float = _f(1.0, "Forward-backward KLT check: largest round-trip error (pixels).")
     klt_normalize_contrast: bool = _f(True, "Track in local-contrast-normalised frames (LK assumes constant "
                                       "brightness, which night frames break).")
+    pruning_fallback_s: float = _f(1.0, "When every frame has been pruned for this long (seconds), still keep the "
+                                   "best frame of the run for registration (0: never).")
+    # --- continuous localization: a pose for every frame (egoreg_ros.continuous)
+    track: bool = _f(True, "Track the pose between registrations (KLT + motion-only PnP), so that every frame "
+                     "gets a pose; `egoreg register --track` offline.", cli=False)
+    track_max_points: int = _f(150, "2D-3D correspondences tracked from frame to frame (a registration's "
+                               "inliers, then replenished from the map).")
+    track_min_points: int = _f(12, "Tracking is lost below this many PnP inliers.")
+    track_noise_px: float = _f(1.0, "Tracked-point noise (pixels, 1 sigma) that scales a tracked pose's covariance.")
+    track_drift_m: float = _f(0.05, "Position drift of tracking (m per sqrt(s) since the last registration) "
+                              "added to the covariance.")
+    track_drift_deg: float = _f(1.0, "Rotation drift of tracking (deg per sqrt(s) since the last registration) "
+                                "added to the covariance.")
+    replenish_below: float = _f(0.5, "When fewer than this fraction of track_max_points are tracked, the next "
+                                "registration slot replenishes the set from the map around the tracked pose "
+                                "(guided matching) instead of a full registration (0: never).")
+    replenish_radius_px: float = _f(12.0, "Guided matching: search radius around a projected map point (pixels).")
+    gate_mahalanobis: float = _f(16.27, "Gate: a registration whose position differs from the tracked pose by "
+                                 "more than this squared Mahalanobis distance (both covariances; chi^2 3 dof "
+                                 "99.9 %) is held back until a second registration confirms it.")
+    gate_min_position_m: float = _f(0.25, "Gate: differences below this (m) pass whatever the covariances.")
+    gate_max_position_m: float = _f(1.0, "Gate: a registration more than this (m) from the tracked pose is held back.")
+    gate_max_rotation_deg: float = _f(10.0, "Gate: a registration more than this (deg) from the tracked pose is "
+                                      "held back.")
+    max_head_speed_m_s: float = _f(3.0, "Fastest plausible camera motion (m/s): consecutive published poses, and "
+                                   "two registrations that confirm each other, never differ by more.")
+    max_head_rate_deg_s: float = _f(400.0, "Fastest plausible head turn (deg/s), as max_head_speed_m_s.")
+    cold_start_confirm: bool = _f(True, "Cold start (and after tracking was lost for longer than "
+                                  "lost_recovery_s): publish only once a second independent registration "
+                                  "confirms the first (false starts ~0 instead of the chance test's rate).")
+    lost_recovery_s: float = _f(2.0, "After tracking was lost, a registration within reach of the last pose "
+                                "(max head speed) is accepted alone during this long (seconds).")
     # --- ROS only
     image_topic: str = _f("/camera/image_raw", "sensor_msgs/Image topic.", cli=False)
     compressed: bool = _f(False, "Subscribe to <image_topic>/compressed (sensor_msgs/CompressedImage) "
@@ -101,6 +133,17 @@ class LocalizerConfig:
             raise ValueError("window_max_gap must be >= 0 and window_min_link_fraction in [0, 1]")
         if self.klt_win_size < 3 or self.klt_max_level < 0 or self.klt_fb_max_error_px <= 0:
             raise ValueError("klt_win_size must be >= 3, klt_max_level >= 0, klt_fb_max_error_px > 0")
+        if self.pruning_fallback_s < 0 or self.lost_recovery_s < 0:
+            raise ValueError("pruning_fallback_s and lost_recovery_s must be >= 0")
+        if self.track_max_points < 4 or not (4 <= self.track_min_points <= self.track_max_points):
+            raise ValueError("track_max_points must be >= 4 and track_min_points in [4, track_max_points]")
+        if not (self.track_noise_px > 0 and self.track_drift_m >= 0 and self.track_drift_deg >= 0):
+            raise ValueError("track_noise_px must be > 0, track_drift_m and track_drift_deg >= 0")
+        if not (0.0 <= self.replenish_below <= 1.0) or self.replenish_radius_px <= 0:
+            raise ValueError("replenish_below must be in [0, 1] and replenish_radius_px > 0")
+        if min(self.gate_mahalanobis, self.gate_max_position_m, self.gate_max_rotation_deg,
+               self.max_head_speed_m_s, self.max_head_rate_deg_s) <= 0 or self.gate_min_position_m < 0:
+            raise ValueError("gate_* bounds and max_head_* speeds must be > 0 (gate_min_position_m >= 0)")
         return self
 
     @property

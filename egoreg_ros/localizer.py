@@ -43,6 +43,9 @@ class PoseResult:
     retrieved: list = field(default_factory=list)
     timings: dict = field(default_factory=dict)
     chance_inlier_ratio: float | None = None  # the permutation test's chance level, when it ran
+    # the PnP inliers (a registered frame's 2D-3D correspondences: what seeds tracking)
+    inlier_points2d: np.ndarray | None = None   # (N, 2) query keypoints, OpenCV pixels
+    inlier_point_ids: np.ndarray | None = None  # (N,) map point ids
 
     @property
     def time_s(self) -> float:
@@ -142,8 +145,53 @@ class Localizer:
                                          f"{chance:.3f} of randomly re-paired matches)",
                                   num_inliers=est.num_inliers, num_matches=n_matches, retrieved=retrieved,
                                   timings=_total(t, t0), chance_inlier_ratio=chance)
+        inl = est.inlier_mask
         return PoseResult(True, "", est.qvec, est.tvec, est.covariance, est.num_inliers, n_matches,
-                          est.camera, retrieved, _total(t, t0), chance)
+                          est.camera, retrieved, _total(t, t0), chance,
+                          feats.keypoints[pairs[inl, 0]].astype(np.float32), pairs[inl, 1].astype(np.int64))
+
+    def localize_guided(self, image: np.ndarray, camera: CameraPose, qvec, tvec, db_names,
+                        radius_px: float = 12.0, name: str = "") -> PoseResult:
+        """Register a frame near a known pose (tracking's replenishment): the map points that the
+        database images ``db_names`` observe are projected with the pose (qvec, tvec) and each
+        is matched to the frame's keypoints within ``radius_px`` (descriptor ratio test, one map
+        point per keypoint), then PnP RANSAC. No retrieval and no chance test: the prior pose
+        restricts the candidates, and the result is checked against tracking by the caller."""
+        from .matchers.guided import match_projected
+        cfg = self.config
+        t, t0 = {}, time.perf_counter()
+        feats = self.extractor.extract(image)
+        t["features"] = time.perf_counter() - t0
+        ids, desc = [], []
+        for n in db_names:
+            db = self.map.db_image(n, self.kind)
+            ok = db.point3D_ids >= 0
+            ids.append(db.point3D_ids[ok])
+            desc.append(db.features.descriptors[ok])
+        if not ids or len(feats) < 4:
+            return _fail("no map points or keypoints for guided matching", t, t0)
+        ids, desc = np.concatenate(ids), np.concatenate(desc)
+        ids, first = np.unique(ids, return_index=True)
+        desc = desc[first]
+        t1 = time.perf_counter()
+        q_idx, m_idx = match_projected(feats.keypoints, feats.descriptors, self.map.xyz(ids), desc,
+                                       camera.with_pose(qvec, tvec), radius_px, cfg.ratio)
+        t["matching"] = time.perf_counter() - t1
+        n = len(q_idx)
+        if n < max(4, cfg.min_inliers):
+            return PoseResult(False, f"too few guided matches ({n})", num_matches=n, timings=_total(t, t0))
+        p2, p_ids = feats.keypoints[q_idx], ids[m_idx]
+        est = estimate_absolute_pose(p2, self.map.xyz(p_ids), camera, max_error_px=cfg.ransac_max_error_px)
+        if est is None or est.num_inliers < cfg.min_inliers:
+            return PoseResult(False, "guided PnP found no pose", num_matches=n,
+                              num_inliers=0 if est is None else est.num_inliers, timings=_total(t, t0))
+        inl = est.inlier_mask
+        return PoseResult(True, "", est.qvec, est.tvec, est.covariance, est.num_inliers, n, est.camera,
+                          list(db_names), _total(t, t0), None, p2[inl].astype(np.float32), p_ids[inl])
+
+
+def _fail(reason: str, t: dict, t0: float) -> PoseResult:
+    return PoseResult(False, reason, timings=_total(t, t0))
 
 
 def _total(t: dict, t0: float) -> dict:

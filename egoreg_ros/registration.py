@@ -1,6 +1,13 @@
 """Offline registration of a stream of query frames (what ``egoreg register`` and the
 benchmarks run): intrinsics per frame, the egocentric front end for sequences (pruning +
 K+1 window), the Localizer, one poses.csv row per frame.
+
+:func:`register_frames_tracked` (``egoreg register --track``) runs the continuous localizer
+of the node (:class:`~egoreg_ros.continuous.ContinuousLocalizer`) instead: a row for every
+frame with its ``source``, registrations taking effect ``latency_s`` after their frame (the
+measured registration time by default: what the node does when frames come at their stamps),
+one registration in flight at a time and at most ``max_registration_rate`` per second of
+stream time, as in the node's worker.
 """
 from __future__ import annotations
 
@@ -86,25 +93,32 @@ def register_frames(localizer: Localizer, frames: Iterable[Frame],
     return rows
 
 
+def _frame_intrinsics(fr: Frame, intrinsics) -> tuple[CameraPose | None, bool, str]:
+    """(intrinsics, known, why skipped) for a frame with an image."""
+    h, w = fr.image.shape[:2]
+    known = True
+    if intrinsics is not None:
+        cam = intrinsics(fr.name)
+        if cam is None:
+            return None, False, "skipped: no intrinsics for this frame in the cameras file"
+    elif fr.camera is not None:
+        cam = fr.camera
+    else:
+        cam, known = guess_intrinsics(fr.name, w, h), False
+    if (cam.width, cam.height) != (w, h):
+        return None, False, f"skipped: image is {w}x{h}, intrinsics are for {cam.width}x{cam.height}"
+    return cam, known, ""
+
+
 def _register_one(localizer: Localizer, fr: Frame, intrinsics, frontend) -> tuple[PoseRow, PoseResult | None]:
     if fr.image is None:
         log.warning("skipping frame %s: %s", fr.name, fr.error)
         if frontend is not None:
             frontend.reset()
         return PoseRow(fr.name, None, False, status=f"skipped: {fr.error}"), None
-    h, w = fr.image.shape[:2]
-    known = True
-    if intrinsics is not None:
-        cam = intrinsics(fr.name)
-        if cam is None:
-            return PoseRow(fr.name, None, False, status="skipped: no intrinsics for this frame in the cameras file"), None
-    elif fr.camera is not None:
-        cam = fr.camera
-    else:
-        cam, known = guess_intrinsics(fr.name, w, h), False
-    if (cam.width, cam.height) != (w, h):
-        return PoseRow(fr.name, None, False, status=f"skipped: image is {w}x{h}, intrinsics are for "
-                                                    f"{cam.width}x{cam.height}"), None
+    cam, known, skipped = _frame_intrinsics(fr, intrinsics)
+    if cam is None:
+        return PoseRow(fr.name, None, False, status=skipped), None
     window = None
     if frontend is not None:
         state = frontend.push(fr.image, fr.stamp)
@@ -118,3 +132,67 @@ def _register_one(localizer: Localizer, fr: Frame, intrinsics, frontend) -> tupl
                        f"failed: {res.reason}"), res
     est_cam = (res.camera or cam).with_pose(res.qvec, res.tvec)
     return PoseRow(fr.name, est_cam, True, res.num_inliers, res.time_s, res.covariance, res.num_matches, "ok"), res
+
+
+def _tracked_row(out, time_s: float) -> PoseRow:
+    from .pose.covariance import pycolmap_covariance_from_published
+    if out.has_pose:
+        cam = out.camera.with_pose(out.qvec, out.tvec)
+        cov = pycolmap_covariance_from_published(out.qvec, out.tvec, out.covariance)
+        return PoseRow(out.name, cam, True, out.tracked_points, time_s, cov, 0, "ok", out.source)
+    status = {"pruned": f"pruned: {out.prune_reason}", "gated": f"gated: {out.reason}"}.get(
+        out.source, f"lost: {out.reason or 'no pose'}")
+    return PoseRow(out.name, out.camera, False, 0, time_s, None, 0, status, out.source)
+
+
+def register_frames_tracked(localizer: Localizer, frames: Iterable[Frame],
+                            intrinsics: Callable[[str], CameraPose | None] | None = None,
+                            writer: PoseLogWriter | None = None,
+                            on_row: Callable[[PoseRow, object], None] | None = None,
+                            latency_s: float | None = None, continuous=None) -> list[PoseRow]:
+    """The continuous localizer over a frame sequence: one row per frame (see module doc).
+
+    latency_s: seconds of stream time between a registration's frame and the frame at which its
+    result is applied; None: the measured registration time. ``on_row(row, FramePose)``.
+    ``continuous``: a ContinuousLocalizer to use (default: a new one over ``localizer``)."""
+    from .continuous import ContinuousLocalizer
+    cfg = localizer.config
+    cl = continuous or ContinuousLocalizer(localizer, replace(cfg, track=True))
+    min_period = 1.0 / cfg.max_registration_rate if cfg.max_registration_rate > 0 else 0.0
+    inflight = None          # (due stamp, JobResult)
+    last_start = -float("inf")
+    rows = []
+    for i, fr in enumerate(frames):
+        if fr.image is None:
+            log.warning("skipping frame %s: %s", fr.name, fr.error)
+            cl.reset()
+            row = PoseRow(fr.name, None, False, status=f"skipped: {fr.error}", source="lost")
+        else:
+            cam, known, skipped = _frame_intrinsics(fr, intrinsics)
+            if cam is None:
+                row, out = PoseRow(fr.name, None, False, status=skipped, source="lost"), None
+            else:
+                if inflight is not None and fr.stamp >= inflight[0]:
+                    cl.apply(inflight[1])
+                    inflight = None
+                t0 = time.perf_counter()
+                out = cl.on_frame(fr.image, fr.stamp, cam, name=fr.name, intrinsics_known=known)
+                row = _tracked_row(out, time.perf_counter() - t0)
+                if out.job is not None and inflight is None and fr.stamp - last_start >= min_period:
+                    last_start = fr.stamp
+                    jr = cl.register(out.job)
+                    due = fr.stamp + (jr.seconds if latency_s is None else float(latency_s))
+                    if due <= fr.stamp:
+                        cl.apply(jr)
+                    else:
+                        inflight = (due, jr)
+        rows.append(row)
+        if writer is not None:
+            writer.write(row)
+        if on_row is not None:
+            on_row(row, out if fr.image is not None else None)
+        level = logging.INFO if (i + 1) % 30 == 0 or i < 3 else logging.DEBUG
+        log.log(level, "frame %d %s: %s (%s)", i + 1, fr.name, row.source, row.status)
+    if inflight is not None:
+        cl.apply(inflight[1])   # counted, though no frame is left to carry it to
+    return rows

@@ -27,6 +27,13 @@ def register(sub) -> None:
     p.add_argument("--sequence", action="store_true",
                    help="with --images: the images are consecutive video frames (pruning + KLT window); "
                         "implied for --video, --bag and by --method sp_temp")
+    p.add_argument("--track", action="store_true",
+                   help="continuous localization, as the node does it: a pose for every frame (tracking between "
+                        "registrations, gated registrations); poses.csv gets a row per frame with its source "
+                        "(registered, tracked, gated, lost, pruned); implies a sequence")
+    p.add_argument("--track-latency", type=float, default=None, metavar="S",
+                   help="with --track: stream seconds between a registration's frame and the frame it takes "
+                        "effect at (default: the measured registration time, as in the node at 1x)")
     p.add_argument("--config", help="parameters YAML (config/localizer.yaml format); flags override it")
     p.add_argument("--out", required=True, help="output poses.csv")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
@@ -38,7 +45,7 @@ def run(args) -> int:
     from ..io.cameras import read_cameras_csv
     from ..localizer import Localizer
     from ..io.poses import PoseLogWriter
-    from ..registration import intrinsics_lookup, register_frames
+    from ..registration import intrinsics_lookup, register_frames, register_frames_tracked
     from ..io.images import list_images
     from ..io.sources import bag_frames, image_folder_frames, video_frames
 
@@ -65,14 +72,27 @@ def run(args) -> int:
         frames, sequence = video_frames(args.video), True
     else:
         frames, sequence = bag_frames(args.bag, args.topic), True
+    if args.track_latency is not None and (not args.track or args.track_latency < 0):
+        raise CliError("--track-latency goes with --track and must be >= 0")
     log.info("registering with method %s (%s features), %s, map %s", cfg.method, cfg.feature_kind,
-             "as a sequence" if sequence else "as independent photos", args.map)
+             "continuously (tracking between registrations)" if args.track
+             else "as a sequence" if sequence else "as independent photos", args.map)
     with PoseLogWriter(args.out, overwrite=args.overwrite) as writer:
         try:
-            rows = register_frames(localizer, frames, intrinsics_lookup(cameras), sequence=sequence,
-                                   writer=writer)
+            if args.track:
+                rows = register_frames_tracked(localizer, frames, intrinsics_lookup(cameras), writer=writer,
+                                               latency_s=args.track_latency)
+            else:
+                rows = register_frames(localizer, frames, intrinsics_lookup(cameras), sequence=sequence,
+                                       writer=writer)
         except ValueError as exc:  # SequenceRequiredError and config problems found on the first frame
             raise CliError(str(exc)) from None
     n = sum(r.registered for r in rows)
-    print(f"registered {n}/{len(rows)} frames -> {args.out}")
+    if args.track:
+        from collections import Counter
+        by = Counter(r.source for r in rows)
+        print(f"{n}/{len(rows)} frames with a pose ({by['registered']} registered, {by['tracked']} tracked; "
+              f"{by['gated']} gated, {by['lost']} lost, {by['pruned']} pruned) -> {args.out}")
+    else:
+        print(f"registered {n}/{len(rows)} frames -> {args.out}")
     return 0

@@ -178,16 +178,25 @@ class SlidingWindow:
         """Drop every frame (tracking lost): the next push starts a new window."""
         self._frames = ()
 
-    def push(self, gray: np.ndarray, stamp: float | None = None) -> bool:
+    def prepare(self, gray: np.ndarray) -> np.ndarray:
+        """The image the tracks are computed in (read-only): the frame's local-contrast
+        normalisation when the window normalises, else a copy. Pass it to :meth:`push` as
+        ``prepared`` to reuse it (the continuous tracker tracks in the same image)."""
+        out = local_contrast(gray) if self.normalize_contrast else np.array(gray, copy=True)
+        out.setflags(write=False)
+        return out
+
+    def push(self, gray: np.ndarray, stamp: float | None = None, prepared: np.ndarray | None = None) -> bool:
         """Add an accepted frame; returns True if it linked to the previous frame, False if the
-        window (re)started with it (empty window, size change or tracking lost)."""
+        window (re)started with it (empty window, size change or tracking lost).
+        ``prepared``: :meth:`prepare` of this frame, if the caller has it already."""
         gray = np.asarray(gray)
         if gray.ndim != 2 or gray.dtype != np.uint8 or gray.size == 0:
             raise ValueError(f"push expects an 8-bit grey image, got {gray.dtype} {gray.shape}")
         coarse = _downscale(gray, LINK_LONG_SIDE)
         if self.normalize_contrast:   # the link check must see what the tracks see
             coarse = local_contrast(coarse, radius=LINK_CONTRAST_RADIUS)
-        gray = local_contrast(gray) if self.normalize_contrast else gray.copy()
+        gray = self.prepare(gray) if prepared is None else prepared
         gray.setflags(write=False)
         probes = cv2.goodFeaturesToTrack(coarse, LINK_MAX_PROBES, 0.01, max(2.0, max(coarse.shape) / 16))
         probes = np.zeros((0, 1, 2), np.float32) if probes is None else probes.astype(np.float32)

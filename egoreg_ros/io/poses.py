@@ -4,7 +4,10 @@ Columns: the cameras.csv columns (``name,width,height,fx,fy,cx,cy,qw,qx,qy,qz,tx
 world-to-camera, OpenCV pixel convention), then ``inliers``, ``time_s``, the 6x6 covariance
 ``cov_0_0 .. cov_5_5`` (row-major, of cam_from_world as pycolmap returns it: rotation
 tangent (rad) first, then translation; for unit keypoint noise), then ``matches`` and
-``status`` (``ok``, ``failed: <why>``, ``pruned: <why>``, ``skipped: <why>``).
+``status`` (``ok``, ``failed: <why>``, ``pruned: <why>``, ``skipped: <why>``, and with
+``--track`` ``gated: <why>``, ``lost: <why>``), then ``source``: where the row's pose comes from
+(``registered``, ``tracked``; ``gated``, ``lost``, ``pruned`` for rows without a pose; see
+:mod:`egoreg_ros.continuous`). Files written before the ``source`` column read as before.
 A frame that does not register has its pose and covariance cells empty: never a
 fabricated pose. Rows are flushed (and fsynced) as they are written, so an interrupted
 run keeps every pose already computed.
@@ -23,7 +26,8 @@ from ..geometry import CameraPose
 from .files import InputError
 
 COV_COLUMNS = [f"cov_{i}_{j}" for i in range(6) for j in range(6)]
-POSE_COLUMNS = CAMERA_COLUMNS + ["inliers", "time_s"] + COV_COLUMNS + ["matches", "status"]
+POSE_COLUMNS = CAMERA_COLUMNS + ["inliers", "time_s"] + COV_COLUMNS + ["matches", "status", "source"]
+SOURCES = ("registered", "tracked", "gated", "lost", "pruned")
 
 
 @dataclass
@@ -36,6 +40,16 @@ class PoseRow:
     covariance: np.ndarray | None = None
     matches: int = 0
     status: str = ""
+    source: str = ""               # SOURCES; empty: derived from registered/status when written
+
+
+def row_source(row: "PoseRow") -> str:
+    """The row's source: its own, else ``registered`` for a pose, ``pruned`` or ``lost``."""
+    if row.source:
+        return row.source
+    if row.registered:
+        return "registered"
+    return "pruned" if row.status.startswith("pruned") else "lost"
 
 
 class PoseLogWriter:
@@ -63,7 +77,8 @@ class PoseLogWriter:
                if row.registered and row.covariance is not None else [""] * 36)
         status = row.status or ("ok" if row.registered else "failed")
         self._w.writerow([row.name, *intr, *[repr(v) if isinstance(v, float) else v for v in pose],
-                          int(row.inliers), f"{row.time_s:.4f}", *cov, int(row.matches), status])
+                          int(row.inliers), f"{row.time_s:.4f}", *cov, int(row.matches), status,
+                          row_source(row)])
         self._sync()
 
     def close(self) -> None:
@@ -108,7 +123,8 @@ def read_poses_csv(path) -> dict[str, PoseRow]:
                     cov = np.array([float(row[k]) for k in COV_COLUMNS]).reshape(6, 6)
                 out[row["name"]] = PoseRow(row["name"], cam, registered,
                                            int(float(row.get("inliers") or 0)), float(row.get("time_s") or 0),
-                                           cov, int(float(row.get("matches") or 0)), (row.get("status") or "").strip())
+                                           cov, int(float(row.get("matches") or 0)), (row.get("status") or "").strip(),
+                                           (row.get("source") or "").strip())
             except (TypeError, ValueError) as exc:
                 raise CamerasFileError(f"{path}:{line}: cannot read row ({exc})") from None
     return out

@@ -126,3 +126,14 @@ def published_pose_covariance(qvec_cw, tvec_cw, cov_cam_from_world, keypoint_noi
     """The covariance published with the pose: map frame, ROS order, scaled to the keypoint noise."""
     scale = keypoint_noise_px ** 2 * cauchy_covariance_factor(keypoint_noise_px, loss_scale_px)
     return scale * world_pose_covariance(qvec_cw, tvec_cw, cov_cam_from_world)
+
+
+def pycolmap_covariance_from_published(qvec_cw, tvec_cw, cov_published, keypoint_noise_px: float = 1.0,
+                                       loss_scale_px: float = PYCOLMAP_LOSS_SCALE_PX) -> np.ndarray:
+    """The inverse of :func:`published_pose_covariance`: the cam_from_world covariance (pycolmap's
+    convention, unit keypoint noise) that publishes as ``cov_published``; what poses.csv stores
+    for a tracked pose, so that every row's covariance reads the same way."""
+    scale = keypoint_noise_px ** 2 * cauchy_covariance_factor(keypoint_noise_px, loss_scale_px)
+    Jinv = np.linalg.inv(world_pose_jacobian(qvec_cw, tvec_cw))
+    out = Jinv @ (np.asarray(cov_published, dtype=np.float64) / scale) @ Jinv.T
+    return 0.5 * (out + out.T)

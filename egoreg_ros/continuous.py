@@ -1,0 +1,361 @@
+"""Continuous localization: a pose for every camera frame, registrations gated, no false jump.
+
+The node and ``egoreg register --track`` drive the same object, :class:`ContinuousLocalizer`:
+
+* :meth:`~ContinuousLocalizer.on_frame` (camera thread, every frame): the front end (pruning,
+  K+1 window), then the :class:`~egoreg_ros.frontend.tracker.PoseTracker` (KLT of the tracked
+  2D-3D correspondences + motion-only PnP), then the **motion gate**; returns a
+  :class:`FramePose` whose ``source`` is ``registered`` (the first pose after a registration
+  re-seeded tracking), ``tracked``, ``gated`` (a pose was computed but held back), ``lost``
+  or ``pruned`` (no pose), and, for a frame the front end kept, a :class:`Job` to register.
+* :meth:`~ContinuousLocalizer.register` (worker thread, slow): a full registration
+  (:meth:`~egoreg_ros.localizer.Localizer.localize`) or, when tracking is healthy but its set
+  has thinned below ``replenish_below``, a **replenishment**: guided matching of the map points
+  of the last registration's database images around the tracked pose
+  (:meth:`~egoreg_ros.localizer.Localizer.localize_guided`).
+* :meth:`~ContinuousLocalizer.apply` (worker thread, fast): the **registration gate**, then, for
+  an accepted result, its inliers carried forward from their (old) frame to the newest frame
+  through the tracker's history and handed to the tracker, which merges them at the next
+  frame. The pose stream never steps back in time: a registration's accuracy reaches the
+  current frame through the tracks; the raw registration itself goes to ``~/registration``.
+
+The gates (:mod:`egoreg_ros.pose.gating`):
+
+* **Registration vs tracking.** While tracking, a registration must agree with the tracked
+  pose of its own frame: squared Mahalanobis distance of the positions on both covariances
+  <= ``gate_mahalanobis`` (or closer than ``gate_min_position_m``), and within
+  ``gate_max_position_m`` / ``gate_max_rotation_deg``. One that does not is held as a
+  *candidate*; a later, independent registration within reach of the candidate (max head
+  speed over their time difference) confirms it, and tracking jumps to the new one; one that
+  agrees with tracking instead drops the candidate. A replenishment is never a candidate
+  (it depends on the tracked pose): it is applied only when it agrees.
+* **Motion.** While tracking, consecutive published poses never differ by more than
+  ``max_head_speed_m_s`` / ``max_head_rate_deg_s`` over the frame interval (plus a small
+  noise slack): a tracked pose beyond that is ``gated`` and tracking is declared lost.
+* **Cold start and recovery.** With no pose yet, a registration that passed the localizer's
+  chance test becomes a candidate and is published once a second independent registration
+  confirms it (``cold_start_confirm``; ``egoreg bench continuous`` measures the false starts
+  with and without). After tracking was lost, a registration within reach of the last
+  published pose during ``lost_recovery_s`` is accepted alone (recovery after a head turn);
+  later, the cold-start rule applies again.
+
+Covariance: a tracked pose carries the tracking PnP's covariance (``(J^T J)^-1`` for unit
+noise, scaled by ``track_noise_px^2``) plus a random-walk drift term growing with the time
+since the last accepted registration (``track_drift_m``, ``track_drift_deg`` per sqrt(s)).
+The first pose after a registration is the PnP on the registration's own correspondences
+carried to the current frame, so its covariance is the registration's at the current frame
+(plus the drift of the few frames of the carry).
+
+No ROS and no threads of its own; the node runs ``register`` + ``apply`` in its registration
+worker, the offline driver (:func:`egoreg_ros.registration.register_frames_tracked`) runs them
+in line with a simulated latency.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import Counter, OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import LocalizerConfig
+from .geometry import CameraPose, quat_to_rotmat, rotmat_to_quat
+from .frontend.front_end import FrontEnd
+from .frontend.tracker import Correspondences, PoseTracker, TrackerParams, motion_only_pnp
+from .pose.covariance import published_pose_covariance
+from .pose.gating import GateParams, WorldPose, agrees, within_reach
+
+log = logging.getLogger(__name__)
+
+SOURCES = ("registered", "tracked", "gated", "lost", "pruned")
+ACCEPTED = ("accepted", "confirmed", "recovered", "cold_start")
+
+
+@dataclass
+class Job:
+    """A frame the front end kept, on its way to registration."""
+    seq: int
+    stamp: float
+    gray: np.ndarray            # the frame as the localizer takes it (8-bit grey, undistorted)
+    camera: CameraPose
+    window: object = None       # the front end's window snapshot (sp_temp's tracks)
+    name: str = ""
+    intrinsics_known: bool = True
+
+
+@dataclass
+class JobResult:
+    """A finished registration (or replenishment) and what the gate made of it."""
+    job: Job
+    kind: str                   # "register" or "replenish"
+    result: object = None       # the localizer's PoseResult
+    seconds: float = 0.0
+    verdict: str = ""           # accepted, confirmed, recovered, cold_start, gated, rejected, failed, stale
+    reason: str = ""
+
+    @property
+    def accepted(self) -> bool:
+        return self.verdict in ACCEPTED
+
+
+@dataclass
+class FramePose:
+    """What the continuous localizer says of one frame."""
+    seq: int
+    stamp: float
+    name: str
+    source: str                 # one of SOURCES
+    reason: str = ""
+    qvec: np.ndarray | None = None        # cam_from_world, None without a pose
+    tvec: np.ndarray | None = None
+    covariance: np.ndarray | None = None  # 6x6 published: map frame, ROS order (position, rotation)
+    camera: CameraPose | None = None
+    tracked_points: int = 0
+    keep: bool = False          # the front end kept the frame (eligible for registration)
+    prune_reason: str = ""
+    track_time_s: float = 0.0   # tracking + pose + gates of this frame (the camera callback's extra cost)
+    job: Job | None = None
+
+    @property
+    def has_pose(self) -> bool:
+        return self.qvec is not None
+
+    @property
+    def state(self) -> str:
+        """The diagnostics state: ``registered``, ``tracking`` or ``lost``."""
+        return {"registered": "registered", "tracked": "tracking"}.get(self.source, "lost")
+
+
+def world_pose(stamp: float, qvec, tvec, cov_published: np.ndarray) -> WorldPose:
+    R_cw = quat_to_rotmat(qvec)
+    return WorldPose(float(stamp), -R_cw.T @ np.asarray(tvec, float), R_cw.T, np.asarray(cov_published)[:3, :3])
+
+
+def tracker_params(config: LocalizerConfig) -> TrackerParams:
+    return TrackerParams(max_points=config.track_max_points, min_points=config.track_min_points,
+                         fb_max_error_px=config.klt_fb_max_error_px)
+
+
+def gate_params(config: LocalizerConfig) -> GateParams:
+    return GateParams(mahalanobis2=config.gate_mahalanobis, min_position_m=config.gate_min_position_m,
+                      max_position_m=config.gate_max_position_m, max_rotation_deg=config.gate_max_rotation_deg,
+                      max_speed_m_s=config.max_head_speed_m_s, max_rate_deg_s=config.max_head_rate_deg_s)
+
+
+class ContinuousLocalizer:
+    """Front end + tracker + gates over a :class:`~egoreg_ros.localizer.Localizer` (see module doc)."""
+
+    def __init__(self, localizer, config: LocalizerConfig | None = None, frontend=None):
+        self.localizer = localizer
+        self.config = config or localizer.config
+        cfg = self.config
+        self.frontend = frontend if frontend is not None else FrontEnd(cfg, prepare_all=bool(cfg.track))
+        self.tracker = PoseTracker(tracker_params(cfg))
+        self.gate = gate_params(cfg)
+        self.counts: Counter = Counter()   # per source, and per registration verdict ("reg_<verdict>")
+        self._lock = threading.Lock()
+        self._poses: OrderedDict = OrderedDict()    # seq -> WorldPose of the published poses (recent)
+        self._candidate: WorldPose | None = None
+        self._last_published: WorldPose | None = None
+        self._last_lost_stamp: float | None = None
+        self._last_registration_stamp: float | None = None
+        self._last_db_names: list = []
+        self._pending_kind = ""        # kind of the seed handed to the tracker, until it is merged
+        self._seq = 0
+        self._last_stamp: float | None = None
+
+    # ------------------------------------------------------------ camera thread
+    def on_frame(self, gray: np.ndarray, stamp: float, camera: CameraPose, name: str = "",
+                 intrinsics_known: bool = True) -> FramePose:
+        cfg = self.config
+        if self._last_stamp is not None and stamp < self._last_stamp:
+            log.warning("frame %s: stamp %.3f s is before the previous frame's (%.3f s): the stream jumped back; "
+                        "window and tracking restart", name or self._seq, stamp, self._last_stamp)
+            self.reset()
+        self._last_stamp = stamp
+        seq = self._seq
+        self._seq += 1
+        state = self.frontend.push(gray, stamp)
+        t0 = time.perf_counter()
+        out = FramePose(seq, float(stamp), name, "pruned" if not state.keep else "lost", camera=camera,
+                        keep=state.keep, prune_reason=state.decision.reason)
+        if cfg.track and state.tracking_gray is not None:
+            with self._lock:
+                kind, self._pending_kind = self._pending_kind, ""
+            tp = self.tracker.push(seq, state.tracking_gray, camera)
+            if tp is not None:
+                cov = self._tracked_covariance(tp.covariance, stamp)
+                wp = world_pose(stamp, tp.qvec, tp.tvec, cov)
+                ok, why = True, ""
+                with self._lock:
+                    last = self._last_published
+                if last is not None and not tp.reseeded:
+                    ok, why = within_reach(last, wp, self.gate)
+                if ok:
+                    out.source = "registered" if (tp.reseeded and kind == "register") else "tracked"
+                    out.qvec, out.tvec, out.covariance = tp.qvec, tp.tvec, cov
+                    out.tracked_points = tp.num_inliers
+                    with self._lock:
+                        self._remember(seq, wp)
+                else:
+                    self.tracker.lose()
+                    out.source, out.reason = "gated", f"tracked pose jumps: {why}; tracking lost"
+        with self._lock:
+            if out.has_pose:
+                self._last_lost_stamp = None
+            elif self._last_published is not None and self._last_lost_stamp is None:
+                self._last_lost_stamp = float(stamp)
+                out.reason = out.reason or "tracking lost"
+        if state.keep:
+            out.job = Job(seq, float(stamp), np.asarray(gray), camera, state.snapshot, name, intrinsics_known)
+        out.track_time_s = time.perf_counter() - t0
+        self.counts[out.source] += 1
+        return out
+
+    def _tracked_covariance(self, unit_cov: np.ndarray, stamp: float) -> np.ndarray:
+        cfg = self.config
+        cov = cfg.track_noise_px ** 2 * np.asarray(unit_cov, float)
+        if self._last_registration_stamp is not None:
+            dt = max(0.0, float(stamp) - self._last_registration_stamp)
+            d = np.array([cfg.track_drift_m ** 2] * 3 + [math.radians(cfg.track_drift_deg) ** 2] * 3) * dt
+            cov = cov + np.diag(d)
+        return cov
+
+    def _remember(self, seq: int, wp: WorldPose) -> None:
+        self._poses[seq] = wp
+        while len(self._poses) > self.tracker.params.history_frames:
+            self._poses.popitem(last=False)
+        self._last_published = wp
+
+    def reset(self) -> None:
+        """Forget the stream: window, pruner, tracking, candidates (a jump in a bag, ~/reset)."""
+        self.frontend.reset()
+        self.tracker.reset()
+        with self._lock:
+            self._poses.clear()
+            self._candidate = None
+            self._last_published = None
+            self._last_lost_stamp = None
+            self._pending_kind = ""
+        self._last_stamp = None
+
+    # ------------------------------------------------------------ worker thread
+    def wants_replenishment(self) -> bool:
+        cfg = self.config
+        pts = self.tracker.points
+        return bool(cfg.track and cfg.replenish_below > 0 and self.tracker.tracking and self._last_db_names
+                    and pts is not None and len(pts) < cfg.replenish_below * cfg.track_max_points)
+
+    def register(self, job: Job) -> JobResult:
+        """Register ``job``'s frame: a full registration, or a replenishment (see module doc)."""
+        t0 = time.perf_counter()
+        prior = None
+        if self.wants_replenishment():
+            with self._lock:
+                prior = self._poses.get(job.seq)
+        if prior is not None:
+            R_cw = prior.R_wc.T
+            res = self.localizer.localize_guided(job.gray, job.camera, rotmat_to_quat(R_cw), -R_cw @ prior.center,
+                                                 self._last_db_names[:5], self.config.replenish_radius_px,
+                                                 name=job.name)
+            kind = "replenish"
+        else:
+            res = self.localizer.localize(job.gray, job.camera, window=job.window, name=job.name,
+                                          intrinsics_known=job.intrinsics_known)
+            kind = "register"
+        return JobResult(job, kind, res, time.perf_counter() - t0)
+
+    def apply(self, jr: JobResult) -> JobResult:
+        """Judge a finished registration; seed tracking with it when accepted. Returns ``jr``
+        with its verdict and reason set."""
+        res, job, cfg = jr.result, jr.job, self.config
+        if res is None or not getattr(res, "success", False):
+            jr.verdict, jr.reason = "failed", getattr(res, "reason", "") or "no result"
+            self.counts["reg_failed"] += 1
+            return jr
+        cov = published_pose_covariance(res.qvec, res.tvec, res.covariance, cfg.keypoint_noise_px) \
+            if res.covariance is not None and np.all(np.isfinite(res.covariance)) else np.eye(6) * 1e6
+        reg = world_pose(job.stamp, res.qvec, res.tvec, cov)
+        with self._lock:
+            jr.verdict, jr.reason = self._judge(jr.kind, job.seq, reg)
+        if jr.accepted and cfg.track:
+            if not self._seed(jr, replace=jr.verdict != "accepted"):
+                jr.verdict, jr.reason = "stale", "its frame left the tracking history before the result came"
+        if jr.accepted:
+            with self._lock:
+                self._candidate = None
+                self._last_registration_stamp = max(self._last_registration_stamp or -math.inf, job.stamp)
+                if jr.kind == "register":
+                    self._last_db_names = list(res.retrieved)
+        self.counts[f"reg_{jr.verdict}"] += 1
+        if jr.verdict in ("confirmed",) and jr.reason:
+            log.warning("frame %s: %s", job.name or job.seq, jr.reason)
+        return jr
+
+    def _judge(self, kind: str, seq: int, reg: WorldPose) -> tuple[str, str]:
+        cfg, gate = self.config, self.gate
+        if not cfg.track:
+            return "accepted", ""
+        tracked = self._poses.get(seq) if self.tracker.tracking else None
+        if kind == "replenish":
+            if tracked is None:
+                return "rejected", "replenishment: no tracked pose to check it against"
+            ok, why = agrees(reg, tracked, gate)
+            return ("accepted", "") if ok else ("rejected", f"replenishment disagrees with tracking: {why}")
+        if tracked is not None:
+            ok, why = agrees(reg, tracked, gate)
+            if ok:
+                return "accepted", ""
+            cand = self._candidate
+            if cand is not None and cand.stamp != reg.stamp and self._confirms(cand, reg):
+                return "confirmed", f"two registrations agree against tracking ({why}): tracking jumps to them"
+            self._candidate = reg
+            return "gated", f"held back: {why}"
+        # lost, or no pose yet
+        if not cfg.cold_start_confirm:
+            return "cold_start", ""
+        last = self._last_published
+        if last is not None and self._last_lost_stamp is not None \
+                and reg.stamp - self._last_lost_stamp <= cfg.lost_recovery_s and self._confirms(last, reg):
+            return "recovered", ""
+        cand = self._candidate
+        if cand is not None and cand.stamp != reg.stamp and self._confirms(cand, reg):
+            return "confirmed", ""
+        self._candidate = reg
+        return "gated", "held back until a second registration confirms it (cold start)" if last is None \
+            else "held back until a second registration confirms it (tracking was lost)"
+
+    def _confirms(self, a: WorldPose, b: WorldPose) -> bool:
+        """Two poses of independent origin agree: within reach of each other at the maximum head
+        speed, with the registration gate's absolute bounds as the slack."""
+        return within_reach(a, b, self.gate, slack_m=self.gate.max_position_m,
+                            slack_deg=self.gate.max_rotation_deg)[0]
+
+    def _seed(self, jr: JobResult, replace: bool) -> bool:
+        res, job = jr.result, jr.job
+        if res.inlier_points2d is None or res.inlier_point_ids is None:
+            return False
+        ids = np.asarray(res.inlier_point_ids, np.int64)
+        corr = Correspondences(job.seq, np.asarray(res.inlier_points2d, np.float32),
+                               self.localizer.map.xyz(ids), ids)
+        carried = self.tracker.carry_forward(corr)
+        if carried is None:
+            return False
+        q, t = res.qvec, res.tvec
+        if carried.seq != job.seq:
+            cam = res.camera or job.camera
+            pnp = motion_only_pnp(carried.points2d, carried.points3d, cam, q, t,
+                                  self.tracker.params.max_error_px, self.tracker.params.ransac_iterations,
+                                  self.tracker.params.min_points)
+            if pnp is None:
+                return False
+            q, t, mask = pnp
+            carried = carried.subset(mask)
+        with self._lock:
+            self._pending_kind = jr.kind
+        self.tracker.reseed(carried, q, t, replace=replace)
+        return True
+

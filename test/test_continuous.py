@@ -1,0 +1,201 @@
+"""Continuous localization on the synthetic walk against ground truth: tracking between
+registrations, re-seeding from an old frame, gating of a forged registration, cold start,
+loss and recovery, and ``egoreg register --track``.
+
+The synthetic walks (``egoreg synth --small``: 45 frames at 30 Hz, 320x240, one fast head turn
+each) have ground-truth poses per frame; registrations take effect a fixed 0.1 s (3 frames)
+after their frame, so runs do not depend on this machine's speed. Thresholds are from what the
+runs measure (docs/BENCHMARKS.md, "Continuous localization"), with margin.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from egoreg_ros.config import LocalizerConfig
+from egoreg_ros.continuous import ContinuousLocalizer, JobResult
+from egoreg_ros.io.cameras import read_cameras_csv
+from egoreg_ros.io.labels import read_labels_csv
+from egoreg_ros.io.sources import image_folder_frames
+from egoreg_ros.localizer import Localizer
+from egoreg_ros.registration import intrinsics_lookup, register_frames_tracked
+
+LATENCY_S = 0.1
+
+
+@pytest.fixture(scope="module")
+def walk(synthetic_scene):
+    seq = synthetic_scene / "sequences" / "walk_a"
+    return seq, read_cameras_csv(seq / "cameras.csv"), list(image_folder_frames(seq / "images"))
+
+
+@pytest.fixture(scope="module")
+def localizer(synthetic_map):
+    return Localizer(LocalizerConfig(map_path=str(synthetic_map), method="sift"))
+
+
+def _err(row_or_out, gt):
+    cam = row_or_out.camera
+    if hasattr(row_or_out, "qvec") and row_or_out.qvec is not None:
+        cam = cam.with_pose(row_or_out.qvec, row_or_out.tvec)
+    return float(np.linalg.norm(cam.center - gt[row_or_out.name].center))
+
+
+@pytest.fixture(scope="module")
+def day_run(localizer, walk):
+    seq, gt, frames = walk
+    outs = []
+    rows = register_frames_tracked(localizer, frames, intrinsics_lookup(gt), latency_s=LATENCY_S,
+                                   on_row=lambda r, o: outs.append(o))
+    return rows, outs
+
+
+def test_every_steady_frame_after_the_first_pose_has_a_pose(day_run, walk):
+    seq, gt, _ = walk
+    rows, outs = day_run
+    labels = read_labels_csv(seq / "labels.csv")
+    first = next(i for i, r in enumerate(rows) if r.registered)
+    # a head turn loses tracking: the frames until the next registration can take effect
+    # (LATENCY_S, plus the frame it is registered on and the one it is applied at) are excused
+    grace = int(np.ceil(LATENCY_S * 30)) + 2
+    last_unstable = -10**9
+    steady = []
+    for i, r in enumerate(rows):
+        lab = labels[r.name]
+        if lab.unstable:
+            last_unstable = i
+        elif i > first and i - last_unstable > grace and lab.landmark_fraction > 0.3:
+            steady.append(r)
+    with_pose = sum(r.registered for r in steady)
+    assert with_pose >= 0.75 * len(steady), (with_pose, len(steady))
+    sources = {r.source for r in rows}
+    assert {"registered", "tracked"} <= sources and sources <= {"registered", "tracked", "gated", "lost", "pruned"}
+    # tracked frames outnumber registered ones: poses between registrations
+    assert sum(r.source == "tracked" for r in rows) > sum(r.source == "registered" for r in rows)
+
+
+def test_tracked_poses_are_as_accurate_as_registered_ones(day_run, walk):
+    _, gt, _ = walk
+    rows, _ = day_run
+    reg = [_err(r, gt) for r in rows if r.source == "registered"]
+    trk = [_err(r, gt) for r in rows if r.source == "tracked"]
+    assert reg and trk
+    # the issue's target: tracked median within 2x the registered median (+2 cm for this tiny scene's noise)
+    assert np.median(trk) <= 2 * np.median(reg) + 0.02, (np.median(trk), np.median(reg))
+    assert max(reg + trk) < 1.0          # no jump anywhere
+
+
+def test_a_registration_of_an_old_frame_reseeds_the_current_frame(localizer, walk):
+    """Register frame 2; apply the result only at frame 10: the pose of frame 11 comes from it
+    (source registered), stamped frame 11, close to frame 11's ground truth."""
+    _, gt, frames = walk
+    cfg = LocalizerConfig(map_path=localizer.config.map_path, method="sift", cold_start_confirm=False)
+    cl = ContinuousLocalizer(localizer, cfg)
+    cam = gt[frames[0].name]
+    job = None
+    for i, fr in enumerate(frames[:11]):
+        out = cl.on_frame(fr.image, fr.stamp, cam.with_pose(np.array([1.0, 0, 0, 0]), np.zeros(3)), name=fr.name)
+        assert not out.has_pose            # nothing to track yet
+        if i == 2:
+            assert out.job is not None
+            job = out.job
+    jr = cl.apply(cl.register(job))
+    assert jr.verdict == "cold_start", jr.reason
+    out = cl.on_frame(frames[11].image, frames[11].stamp, cam, name=frames[11].name)
+    assert out.source == "registered" and out.stamp == frames[11].stamp
+    assert _err(out, gt) < 0.15
+    reg_center = jr.result.camera.with_pose(jr.result.qvec, jr.result.tvec).center if jr.result.camera else None
+    if reg_center is not None:   # the pose moved on from the registered frame's (the walk moves)
+        assert np.linalg.norm(out.camera.with_pose(out.qvec, out.tvec).center - gt[frames[11].name].center) < \
+            np.linalg.norm(reg_center - gt[frames[11].name].center) + 0.05
+
+
+def _run_until_tracking(cl, frames, gt, n):
+    outs = []
+    pending = None
+    for i, fr in enumerate(frames[:n]):
+        if pending is not None and fr.stamp >= pending[0]:
+            cl.apply(pending[1])
+            pending = None
+        out = cl.on_frame(fr.image, fr.stamp, gt[fr.name], name=fr.name)
+        outs.append(out)
+        if out.job is not None and pending is None:
+            pending = (fr.stamp + LATENCY_S, cl.register(out.job))
+    return outs
+
+
+def test_a_forged_registration_of_another_place_is_gated_and_never_published(localizer, walk, synthetic_scene):
+    _, gt, frames = walk
+    cl = ContinuousLocalizer(localizer, LocalizerConfig(map_path=localizer.config.map_path, method="sift"))
+    outs = _run_until_tracking(cl, frames, gt, 14)
+    assert outs[-1].source in ("tracked", "registered"), [o.source for o in outs]
+    # a real registration of frame 13, moved to the pose of a photo of the map (another place)
+    photos = read_cameras_csv(synthetic_scene / "cameras.csv")
+    elsewhere = max(photos.values(), key=lambda c: np.linalg.norm(c.center - gt[frames[13].name].center))
+    assert np.linalg.norm(elsewhere.center - gt[frames[13].name].center) > 3.0
+    real = cl.register(outs[-1].job)
+    assert real.result.success
+    forged = real.result
+    forged.qvec, forged.tvec = elsewhere.qvec.copy(), elsewhere.tvec.copy()
+    jr = cl.apply(JobResult(outs[-1].job, "register", forged))
+    assert jr.verdict == "gated", (jr.verdict, jr.reason)
+    for fr in frames[14:17]:
+        out = cl.on_frame(fr.image, fr.stamp, gt[fr.name], name=fr.name)
+        if out.has_pose:
+            assert _err(out, gt) < 0.5     # still where the walker is, not at the forged place
+    assert cl.counts["reg_gated"] >= 1
+
+
+def test_cold_start_waits_for_a_confirming_registration(localizer, walk):
+    _, gt, frames = walk
+    cl = ContinuousLocalizer(localizer, LocalizerConfig(map_path=localizer.config.map_path, method="sift"))
+    outs = [cl.on_frame(fr.image, fr.stamp, gt[fr.name], name=fr.name) for fr in frames[:4]]
+    first = cl.apply(cl.register(outs[0].job))
+    assert first.verdict == "gated" and "confirms" in first.reason
+    out = cl.on_frame(frames[4].image, frames[4].stamp, gt[frames[4].name], name=frames[4].name)
+    assert not out.has_pose                       # one registration alone is not published
+    second = cl.apply(cl.register(outs[3].job))
+    assert second.verdict == "confirmed", second.reason
+    out = cl.on_frame(frames[5].image, frames[5].stamp, gt[frames[5].name], name=frames[5].name)
+    assert out.source == "registered" and _err(out, gt) < 0.15
+
+
+def test_tracking_lost_on_a_blank_frame_then_recovered_by_the_next_registration(localizer, walk):
+    _, gt, frames = walk
+    cl = ContinuousLocalizer(localizer, LocalizerConfig(map_path=localizer.config.map_path, method="sift"))
+    outs = _run_until_tracking(cl, frames, gt, 12)
+    assert outs[-1].has_pose
+    blank = np.zeros_like(frames[12].image)
+    lost = cl.on_frame(blank, frames[12].stamp, gt[frames[12].name], name=frames[12].name)
+    assert not lost.has_pose and not cl.tracker.tracking
+    k = 13
+    while True:                                   # the next frame the front end keeps
+        after = cl.on_frame(frames[k].image, frames[k].stamp, gt[frames[k].name], name=frames[k].name)
+        assert not after.has_pose                 # nothing to track from
+        k += 1
+        if after.job is not None:
+            break
+    assert frames[k].stamp - frames[12].stamp < 1.0
+    jr = cl.apply(cl.register(after.job))
+    assert jr.verdict == "recovered", (jr.verdict, jr.reason)
+    out = cl.on_frame(frames[k].image, frames[k].stamp, gt[frames[k].name], name=frames[k].name)
+    assert out.source == "registered" and _err(out, gt) < 0.15
+
+
+def test_register_track_cli_writes_a_row_per_frame_with_its_source(synthetic_map, walk, tmp_path):
+    from egoreg_ros.cli import main
+    from egoreg_ros.io.poses import read_poses_csv
+    seq, gt, frames = walk
+    out = tmp_path / "poses.csv"
+    assert main(["-q", "register", "--map", str(synthetic_map), "--images", str(seq / "images"), "--sequence",
+                 "--track", "--track-latency", str(LATENCY_S), "--cameras", str(seq / "cameras.csv"),
+                 "--out", str(out)]) == 0
+    rows = read_poses_csv(out)
+    assert list(rows) == [f.name for f in frames]
+    assert {r.source for r in rows.values()} >= {"registered", "tracked"}
+    for r in rows.values():
+        assert r.registered == (r.source in ("registered", "tracked"))
+        if r.registered:
+            assert r.covariance is not None and np.linalg.norm(r.camera.center - gt[r.name].center) < 1.0
+    assert main(["-q", "register", "--map", str(synthetic_map), "--images", str(seq / "images"),
+                 "--track-latency", "0.1", "--out", str(tmp_path / "x.csv")]) == 2
