@@ -149,12 +149,14 @@ def register_frames_tracked(localizer: Localizer, frames: Iterable[Frame],
                             intrinsics: Callable[[str], CameraPose | None] | None = None,
                             writer: PoseLogWriter | None = None,
                             on_row: Callable[[PoseRow, object], None] | None = None,
-                            latency_s: float | None = None, continuous=None) -> list[PoseRow]:
+                            latency_s: float | None = None, continuous=None,
+                            on_registration: Callable[[object], None] | None = None) -> list[PoseRow]:
     """The continuous localizer over a frame sequence: one row per frame (see module doc).
 
     latency_s: seconds of stream time between a registration's frame and the frame at which its
     result is applied; None: the measured registration time. ``on_row(row, FramePose)``.
-    ``continuous``: a ContinuousLocalizer to use (default: a new one over ``localizer``)."""
+    ``continuous``: a ContinuousLocalizer to use (default: a new one over ``localizer``);
+    ``on_registration(JobResult)`` after each registration was judged."""
     from .continuous import ContinuousLocalizer
     cfg = localizer.config
     cl = continuous or ContinuousLocalizer(localizer, replace(cfg, track=True))
@@ -173,7 +175,7 @@ def register_frames_tracked(localizer: Localizer, frames: Iterable[Frame],
                 row, out = PoseRow(fr.name, None, False, status=skipped, source="lost"), None
             else:
                 if inflight is not None and fr.stamp >= inflight[0]:
-                    cl.apply(inflight[1])
+                    _apply(cl, inflight[1], on_registration)
                     inflight = None
                 t0 = time.perf_counter()
                 out = cl.on_frame(fr.image, fr.stamp, cam, name=fr.name, intrinsics_known=known)
@@ -183,7 +185,7 @@ def register_frames_tracked(localizer: Localizer, frames: Iterable[Frame],
                     jr = cl.register(out.job)
                     due = fr.stamp + (jr.seconds if latency_s is None else float(latency_s))
                     if due <= fr.stamp:
-                        cl.apply(jr)
+                        _apply(cl, jr, on_registration)
                     else:
                         inflight = (due, jr)
         rows.append(row)
@@ -194,5 +196,12 @@ def register_frames_tracked(localizer: Localizer, frames: Iterable[Frame],
         level = logging.INFO if (i + 1) % 30 == 0 or i < 3 else logging.DEBUG
         log.log(level, "frame %d %s: %s (%s)", i + 1, fr.name, row.source, row.status)
     if inflight is not None:
-        cl.apply(inflight[1])   # counted, though no frame is left to carry it to
+        _apply(cl, inflight[1], on_registration)   # counted, though no frame is left to carry it to
     return rows
+
+
+def _apply(cl, jr, on_registration) -> None:
+    cl.apply(jr)
+    log.debug("registration of %s (%s): %s %s", jr.job.name, jr.kind, jr.verdict, jr.reason)
+    if on_registration is not None:
+        on_registration(jr)

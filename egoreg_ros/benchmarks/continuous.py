@@ -1,0 +1,159 @@
+"""``egoreg bench continuous``: the continuous localizer (what the node runs per frame) offline.
+
+Per scene, condition (day, night) and method: the whole stream goes through
+:func:`~egoreg_ros.registration.register_frames_tracked` (front end, tracker, gates; one
+registration in flight, taking effect after its measured time, as the node at 1x) and is
+scored against the ground truth (:mod:`egoreg_ros.eval.continuous`): frames with a pose after
+the first one, registered / tracked errors, poses more than 1 m and 5 m off, position NEES,
+the camera-thread time per frame (front end + tracking + gates), and the cold start: the
+error of the first published pose against the error of the first registration (what
+publishing it alone, without ``cold_start_confirm``, would have given).
+
+Scenes: a synthetic data set (``egoreg synth``; every sequence under ``sequences/``, map from
+its photos) or a video scene (``images/``, ``images_night/``, ``cameras.csv``; map from every
+second frame, errors scored on the others, as ``egoreg bench register`` does).
+"""
+from __future__ import annotations
+
+import json
+import logging
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..config import LocalizerConfig
+
+log = logging.getLogger(__name__)
+
+
+def register(sub) -> None:
+    p = sub.add_parser("continuous", help="continuous localization offline: coverage, errors, NEES, cold start",
+                       description=__doc__.split("\n\n")[0])
+    p.add_argument("--scene", action="append", required=True,
+                   help="synthetic data set (egoreg synth) or video scene folder (repeatable)")
+    p.add_argument("--methods", default="sift,sp_temp,xfeat", help="comma-separated (default: sift,sp_temp,xfeat)")
+    p.add_argument("--conditions", default="day,night", help="day,night (default both)")
+    p.add_argument("--work", default="bench-work", help="maps and poses go here (reused)")
+    p.add_argument("--latency", type=float, default=None,
+                   help="fixed registration latency in stream seconds (default: the measured time)")
+    p.add_argument("--xfeat-matcher", default="xfeat", choices=("xfeat", "xfeat_lg"),
+                   help="matcher that triangulates the map's XFeat points (default: xfeat, mutual NN)")
+    p.add_argument("--fps", type=float, default=0.0, help="frame rate of image folders (default: 30, video: 10)")
+    p.add_argument("--json", default=None, help="also write the figures to this JSON file")
+    p.add_argument("--config", default=None, help="parameters YAML for every run")
+    p.set_defaults(func=run)
+
+
+def _streams(scene: Path):
+    """[(name, folder of the sequence, gt cameras.csv, map images or None, scored names or None)]."""
+    from ..io.cameras import read_cameras_csv
+    from ..io.images import list_images
+    if (scene / "sequences").is_dir():
+        out = []
+        for seq in sorted(p for p in (scene / "sequences").iterdir() if p.is_dir()):
+            out.append((f"{scene.name}/{seq.name}", seq, seq / "cameras.csv", None, None))
+        return out, scene / "images", scene / "cameras.csv", None, 30.0
+    names = list_images(scene / "images")
+    map_names = names[0::2]
+    gt = read_cameras_csv(scene / "cameras.csv")
+    scored = {n for n in names if n not in set(map_names) and n in gt}
+    return [(scene.name, scene, scene / "cameras.csv", map_names, scored)], scene / "images", \
+        scene / "cameras.csv", map_names, 10.0
+
+
+def _map_for(scene: Path, work: Path, photos: Path, cams: Path, map_names, kinds, xfeat_matcher: str) -> Path:
+    from ..map.build import MapBuildOptions, build_map
+    from ..io.cameras import read_cameras_csv
+    map_dir = work / f"{scene.name}-map-{'-'.join(kinds)}"
+    if (map_dir / "manifest.json").is_file():
+        return map_dir
+    names_file = None
+    if map_names is not None:
+        work.mkdir(parents=True, exist_ok=True)
+        names_file = work / f"{scene.name}-map_images.txt"
+        names_file.write_text("\n".join(map_names) + "\n")
+    gt = read_cameras_csv(cams)
+    single = len({(c.width, c.height, c.fx, c.fy, c.cx, c.cy) for c in gt.values()}) == 1
+    log.info("building the map of %s (%s)", scene.name, ", ".join(kinds))
+    build_map(photos, map_dir, names_file=names_file, cameras_csv=cams, align_csv=cams,
+              options=MapBuildOptions(features=list(kinds), single_camera=single, xfeat_matcher=xfeat_matcher),
+              overwrite=True)
+    return map_dir
+
+
+def run(args) -> int:
+    from ..eval.continuous import continuous_stats, format_continuous
+    from ..io.cameras import read_cameras_csv
+    from ..io.poses import PoseLogWriter
+    from ..io.sources import image_folder_frames
+    from ..localizer import Localizer
+    from ..map.format import LocalizationMap
+    from ..registration import intrinsics_lookup, register_frames_tracked
+
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    conditions = [c.strip() for c in args.conditions.split(",") if c.strip()]
+    base = LocalizerConfig.from_yaml(args.config) if args.config else LocalizerConfig()
+    cfgs = {m: LocalizerConfig(**{**base.to_dict(), "method": m, "track": True}) for m in methods}
+    kinds = sorted({c.feature_kind for c in cfgs.values()} | {"sift"}, key=lambda k: k != "sift")
+    work = Path(args.work)
+    results, table = {}, []
+    for scene_arg in args.scene:
+        scene = Path(scene_arg)
+        streams, photos, cams, map_names, fps = _streams(scene)
+        fps = args.fps or fps
+        lmap = LocalizationMap(_map_for(scene, work, photos, cams, map_names, kinds, args.xfeat_matcher))
+        for label, seq, gt_csv, _, scored in streams:
+            gt = read_cameras_csv(gt_csv)
+            for cond in conditions:
+                folder = seq / ("images" if cond == "day" else "images_night")
+                for m in methods:
+                    loc = Localizer(LocalizerConfig(**{**cfgs[m].to_dict(), "map_path": str(lmap.path)}), map=lmap)
+                    regs = []
+                    out = work / f"{label.replace('/', '-')}-{cond}-{m}-tracked.csv"
+                    t0 = time.perf_counter()
+                    with PoseLogWriter(out, overwrite=True) as w:
+                        rows = register_frames_tracked(loc, image_folder_frames(folder, rate_hz=fps),
+                                                       intrinsics_lookup(gt), writer=w, latency_s=args.latency,
+                                                       on_registration=regs.append)
+                    s = continuous_stats(rows, gt, scored)
+                    s.update(_registration_stats(regs, gt, rows))
+                    s["wall_s"] = time.perf_counter() - t0
+                    key = f"{label} {cond} {m}"
+                    results[key] = s
+                    table.append((key, s))
+                    print(format_continuous([(key, s)]).splitlines()[-1], flush=True)
+    print()
+    print(format_continuous(table))
+    print("\ncold start (first published pose vs first registration; registrations by verdict):")
+    for key, s in table:
+        print(f"  {key}: first pose at frame {s['first_pose_frame']} "
+              f"{s['first_pose_error_m']:.3f} m off; first registration {s['first_registration_error_m']:.3f} m off; "
+              f"registration median {s['registration_time_median_s']:.2f} s; verdicts {s['verdicts']}")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"machine": f"{platform.machine()} {platform.processor()}",
+                                               "latency": args.latency, "results": results}, indent=2, default=str))
+    return 0
+
+
+def _registration_stats(regs, gt, rows) -> dict:
+    from ..geometry import quat_to_rotmat
+
+    def err(jr):
+        r = jr.result
+        c = -quat_to_rotmat(r.qvec).T @ r.tvec
+        return float(np.linalg.norm(c - gt[jr.job.name].center)) if jr.job.name in gt else float("nan")
+    ok = [jr for jr in regs if jr.result is not None and jr.result.success and jr.kind == "register"]
+    verdicts: dict = {}
+    for jr in regs:
+        verdicts[jr.verdict] = verdicts.get(jr.verdict, 0) + 1
+    first = next((r for r in rows if r.registered), None)
+    first_err = float(np.linalg.norm(first.camera.center - gt[first.name].center)) \
+        if first is not None and first.name in gt else float("nan")
+    times = [jr.seconds for jr in regs]
+    return {"verdicts": verdicts, "first_registration_error_m": err(ok[0]) if ok else float("nan"),
+            "first_pose_error_m": first_err, "registrations": len(regs),
+            "false_registrations_5m": int(sum(err(jr) > 5.0 for jr in ok)),
+            "false_accepted_5m": int(sum(err(jr) > 5.0 for jr in ok if jr.accepted)),
+            "registration_time_median_s": float(np.median(times)) if times else float("nan")}
