@@ -1,39 +1,22 @@
 """Offline registration of a stream of query frames (what ``egoreg register`` and the
-benchmarks run): intrinsics per frame, the egocentric front end for sequences (pruning +
-K+1 window), the Localizer, one poses.csv row per frame.
+benchmarks run): intrinsics per frame (the node's :class:`~egoreg_ros.io.intake.FrameIntake`:
+a cameras file as fixed intrinsics, else the bag's CameraInfo, else a guess), the egocentric
+front end for sequences (pruning + K+1 window), the Localizer, one poses.csv row per frame.
 """
 from __future__ import annotations
 
 import logging
 import time
-from dataclasses import replace
 from typing import Callable, Iterable
 
 from .geometry import CameraPose
+from .io.intake import SKIPPED, WAITING, FrameIntake, guess_intrinsics, intrinsics_lookup  # noqa: F401
 from .localizer import Localizer, PoseResult
 from .matchers import SequenceRequiredError
 from .io.poses import PoseLogWriter, PoseRow
 from .io.sources import Frame
 
 log = logging.getLogger(__name__)
-
-
-def guess_intrinsics(name: str, width: int, height: int) -> CameraPose:
-    """A pinhole guess (focal 1.2 x the longer side, centred) for frames without calibration;
-    PnP then estimates the focal length."""
-    f = 1.2 * max(width, height)
-    return CameraPose(name, width, height, f, f, (width - 1) / 2.0, (height - 1) / 2.0)
-
-
-def intrinsics_lookup(cameras: dict | None) -> Callable[[str], CameraPose | None] | None:
-    """name -> intrinsics from a cameras file; a file with a single row (a calibrated rig)
-    applies to every frame."""
-    if cameras is None:
-        return None
-    if len(cameras) == 1:
-        only = next(iter(cameras.values()))
-        return lambda name: replace(only, name=name)
-    return cameras.get
 
 
 def register_frames(localizer: Localizer, frames: Iterable[Frame],
@@ -43,8 +26,10 @@ def register_frames(localizer: Localizer, frames: Iterable[Frame],
                     register_only: set[str] | None = None) -> list[PoseRow]:
     """Register every frame; returns the rows (also written to ``writer`` as they come).
 
-    intrinsics: name -> intrinsics (``intrinsics_lookup``); None: the frame's own (a bag's
-    CameraInfo) or a guess that PnP refines.
+    intrinsics: name -> intrinsics (``intrinsics_lookup``), fixed intrinsics as the node's
+    ``camera_fx`` parameters are (a bag's CameraInfo is then ignored and frames are not
+    undistorted); None: the frame's CameraInfo (undistorted, size-checked), else a guess
+    that PnP refines.
     sequence: the frames are consecutive video frames: the front end prunes unstable ones
     and keeps the K+1 window that the temporal matcher (sp_temp) tracks through. Otherwise
     they are independent photos (no pruning, no window; sp_temp is refused).
@@ -61,18 +46,23 @@ def register_frames(localizer: Localizer, frames: Iterable[Frame],
     if sequence:
         from .frontend.front_end import FrontEnd
         frontend = FrontEnd(cfg)
+    intake = FrameIntake.from_lookup(intrinsics)
     rows = []
     n_ok = 0
     t_start = time.perf_counter()
     for i, fr in enumerate(frames):
+        if fr.camera_info is not None:
+            intake.camera_info(fr.camera_info)
         if register_only is not None and fr.name not in register_only:
             if frontend is not None:
                 if fr.image is None:
                     frontend.reset()
                 else:
-                    frontend.push(fr.image, fr.stamp)
+                    got = intake.take(fr.image, fr.name, camera=fr.camera)
+                    if got.ok:
+                        frontend.push(got.gray, fr.stamp)
             continue
-        row, res = _register_one(localizer, fr, intrinsics, frontend)
+        row, res = _register_one(localizer, fr, intake, frontend)
         rows.append(row)
         n_ok += row.registered
         if writer is not None:
@@ -86,33 +76,25 @@ def register_frames(localizer: Localizer, frames: Iterable[Frame],
     return rows
 
 
-def _register_one(localizer: Localizer, fr: Frame, intrinsics, frontend) -> tuple[PoseRow, PoseResult | None]:
+def _register_one(localizer: Localizer, fr: Frame, intake: FrameIntake,
+                  frontend) -> tuple[PoseRow, PoseResult | None]:
     if fr.image is None:
         log.warning("skipping frame %s: %s", fr.name, fr.error)
         if frontend is not None:
             frontend.reset()
         return PoseRow(fr.name, None, False, status=f"skipped: {fr.error}"), None
-    h, w = fr.image.shape[:2]
-    known = True
-    if intrinsics is not None:
-        cam = intrinsics(fr.name)
-        if cam is None:
-            return PoseRow(fr.name, None, False, status="skipped: no intrinsics for this frame in the cameras file"), None
-    elif fr.camera is not None:
-        cam = fr.camera
-    else:
-        cam, known = guess_intrinsics(fr.name, w, h), False
-    if (cam.width, cam.height) != (w, h):
-        return PoseRow(fr.name, None, False, status=f"skipped: image is {w}x{h}, intrinsics are for "
-                                                    f"{cam.width}x{cam.height}"), None
+    got = intake.take(fr.image, fr.name, camera=fr.camera)
+    if got.status in (SKIPPED, WAITING):       # WAITING cannot happen: offline intake guesses
+        return PoseRow(fr.name, None, False, status=f"skipped: {got.reason}"), None
+    cam, known, image = got.camera, got.known, got.gray
     window = None
     if frontend is not None:
-        state = frontend.push(fr.image, fr.stamp)
+        state = frontend.push(image, fr.stamp)
         if not state.keep:
             return PoseRow(fr.name, cam, False, status=f"pruned: {state.decision.reason}"), None
         if localizer.needs_tracks:
             window = state.snapshot
-    res = localizer.localize(fr.image, cam, window=window, name=fr.name, intrinsics_known=known)
+    res = localizer.localize(image, cam, window=window, name=fr.name, intrinsics_known=known)
     if not res.success:
         return PoseRow(fr.name, cam, False, res.num_inliers, res.time_s, None, res.num_matches,
                        f"failed: {res.reason}"), res

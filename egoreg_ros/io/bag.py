@@ -13,9 +13,11 @@ failed write leaves no bag; an existing target is only replaced with ``overwrite
 
 Reading (:func:`iter_bag_frames`): the frames of one image topic in stamp order, decoded to
 8-bit grey by :mod:`egoreg_ros.io.image_codec` (the node's decoder too), each with the intrinsics
-of the latest CameraInfo before it (None before the first one), undistorted to the pinhole K
-when the CameraInfo has a lens distortion (:mod:`egoreg_ros.io.camera_info`). Frames that cannot
-be decoded are skipped with a logged reason.
+of the latest CameraInfo before it (None before the first one), taken in by the node's
+:class:`~egoreg_ros.io.intake.FrameIntake` (undistorted to the pinhole K when the CameraInfo has
+a lens distortion, size-checked). :func:`iter_bag_images` gives the decoded images with their
+raw CameraInfo intrinsics, for callers with an intake of their own (offline registration).
+Frames that cannot be decoded are skipped with a logged reason.
 """
 from __future__ import annotations
 
@@ -30,7 +32,8 @@ from typing import Callable, Iterable, Iterator, NamedTuple
 
 import numpy as np
 
-from .camera_info import CameraInfoError, Intrinsics, Undistorter, camera_info_fields, intrinsics_from_msg
+from .camera_info import CameraInfoError, Intrinsics, camera_info_fields, intrinsics_from_msg
+from .intake import SKIPPED, FrameIntake
 from ..geometry import CameraPose
 from .image_codec import (COMPRESSED_FORMATS, WRITABLE_ENCODINGS, ImageDecodeError, byte_array,
     encode_compressed, encode_image, gray_from_compressed_msg, gray_from_image_msg)
@@ -387,17 +390,20 @@ def _pick_info_topic(topics: dict, image_topic: str, info_topic: str | None) -> 
     return infos[0] if len(infos) == 1 else None
 
 
-def iter_bag_frames(path, topic: str | None = None, *, camera_info_topic: str | None = None,
-                    undistort: bool = True,
-                    on_skip: Callable[[int, str], None] | None = None) -> Iterator[BagFrame]:
-    """The frames of a bag's image topic in stamp order, as :class:`BagFrame` (stamp_ns, gray, camera, name).
+class BagImage(NamedTuple):
+    """A decoded image of a bag, before intake: the latest CameraInfo's intrinsics (None before the first)."""
+    stamp_ns: int
+    gray: np.ndarray
+    intrinsics: Intrinsics | None
+    name: str
 
-    ``topic`` defaults to /camera/image_raw (or its /compressed), else the bag's only image
-    topic; a bag without it raises :class:`BagError` listing the topics it has. The camera is
-    the latest CameraInfo's intrinsics on ``camera_info_topic`` (default: the image topic's
-    sibling ``camera_info``, or the bag's only CameraInfo topic), None before the first one.
-    Frames that cannot be decoded are skipped: logged, and passed to ``on_skip(stamp_ns, reason)``.
-    """
+
+def iter_bag_images(path, topic: str | None = None, *, camera_info_topic: str | None = None,
+                    on_skip: Callable[[int, str], None] | None = None) -> Iterator[BagImage]:
+    """The decoded images of a bag's image topic in stamp order, each with the intrinsics of the
+    latest usable CameraInfo before it (raw: neither undistorted nor size-checked; that is
+    :class:`~egoreg_ros.io.intake.FrameIntake`'s job). Topic choice and skipping as
+    :func:`iter_bag_frames`."""
     path = Path(path)
     reader = open_bag_reader(path)
     try:
@@ -408,52 +414,58 @@ def iter_bag_frames(path, topic: str | None = None, *, camera_info_topic: str | 
         ts = jazzy_typestore()
         wanted = [c for c in reader.connections if c.topic in (image_topic, info_topic)]
         intr: Intrinsics | None = None
-        undistorter: Undistorter | None = None
-        warned_distortion = False
         index = 0
-
-        def skip(stamp: int, reason: str) -> None:
-            log.warning("%s: skipping frame at %d ns on %s: %s", path.name, stamp, image_topic, reason)
-            if on_skip is not None:
-                on_skip(stamp, reason)
-
         for conn, _, raw in reader.messages(connections=wanted):
             msg = ts.deserialize_cdr(raw, conn.msgtype)
             stamp = stamp_to_ns(msg.header.stamp)
             if conn.topic == info_topic:
                 try:
-                    new = intrinsics_from_msg(msg)
+                    intr = intrinsics_from_msg(msg)
                 except CameraInfoError as exc:
                     log.warning("%s: ignoring CameraInfo at %d ns: %s", path.name, stamp, exc)
-                    continue
-                if intr is None or new.key != intr.key:
-                    intr = new
-                    undistorter = Undistorter(intr) if undistort and intr.can_undistort else None
-                    if intr.has_distortion and not intr.can_undistort and not warned_distortion:
-                        log.warning("%s: distortion model %r is not supported; frames used as pinhole",
-                                    path.name, intr.distortion_model)
-                        warned_distortion = True
                 continue
             name = names.get(stamp, f"frame_{index:06d}")
             index += 1
             try:
                 gray = gray_from_image_msg(msg) if conn.msgtype == IMAGE_TYPE else gray_from_compressed_msg(msg)
             except ImageDecodeError as exc:
-                skip(stamp, str(exc))
+                _skip(path, image_topic, on_skip, stamp, str(exc))
                 continue
-            camera = None
-            if intr is not None:
-                if (gray.shape[1], gray.shape[0]) != (intr.camera.width, intr.camera.height):
-                    skip(stamp, f"image is {gray.shape[1]}x{gray.shape[0]} but CameraInfo says "
-                                f"{intr.camera.width}x{intr.camera.height}")
-                    continue
-                if undistorter is not None:
-                    gray = undistorter(gray)
-                camera = CameraPose(name=name, width=intr.camera.width, height=intr.camera.height,
-                                    fx=intr.camera.fx, fy=intr.camera.fy, cx=intr.camera.cx, cy=intr.camera.cy)
-            yield BagFrame(stamp, gray, camera, name)
+            yield BagImage(stamp, gray, intr, name)
     finally:
         reader.close()
+
+
+def _skip(path: Path, image_topic: str | None, on_skip, stamp: int, reason: str) -> None:
+    log.warning("%s: skipping frame at %d ns on %s: %s", path.name, stamp, image_topic or "the image topic", reason)
+    if on_skip is not None:
+        on_skip(stamp, reason)
+
+
+def iter_bag_frames(path, topic: str | None = None, *, camera_info_topic: str | None = None,
+                    undistort: bool = True, on_skip: Callable[[int, str], None] | None = None,
+                    intake: FrameIntake | None = None) -> Iterator[BagFrame]:
+    """The frames of a bag's image topic in stamp order, as :class:`BagFrame` (stamp_ns, gray, camera, name).
+
+    ``topic`` defaults to /camera/image_raw (or its /compressed), else the bag's only image
+    topic; a bag without it raises :class:`BagError` listing the topics it has. The camera is
+    the latest CameraInfo's intrinsics on ``camera_info_topic`` (default: the image topic's
+    sibling ``camera_info``, or the bag's only CameraInfo topic), None before the first one;
+    intake (undistortion, the size check) is the node's :class:`~egoreg_ros.io.intake.FrameIntake`
+    (``intake``: your own, e.g. with fixed intrinsics). Frames that cannot be decoded or do not
+    fit their intrinsics are skipped: logged, and passed to ``on_skip(stamp_ns, reason)``.
+    """
+    path = Path(path)
+    if intake is None:
+        intake = FrameIntake(undistort=undistort, warn=lambda key, text: log.warning("%s: %s", path.name, text))
+    for im in iter_bag_images(path, topic, camera_info_topic=camera_info_topic, on_skip=on_skip):
+        if im.intrinsics is not None:
+            intake.camera_info(im.intrinsics)
+        got = intake.take(im.gray, im.name)
+        if got.status == SKIPPED:
+            _skip(path, topic, on_skip, im.stamp_ns, got.reason)
+            continue
+        yield BagFrame(im.stamp_ns, got.gray if got.ok else im.gray, got.camera if got.ok else None, im.name)
 
 
 def iter_bag_ground_truth(path, topic: str = GROUND_TRUTH_TOPIC) -> Iterator[GroundTruth]:

@@ -13,6 +13,7 @@ from typing import Iterator
 import numpy as np
 
 from ..geometry import CameraPose
+from .camera_info import Intrinsics
 from .files import InputError
 from .images import list_images, read_gray
 
@@ -23,7 +24,8 @@ class Frame:
     stamp: float                      # seconds
     image: np.ndarray | None          # 8-bit grey; None when unreadable (see error)
     error: str = ""
-    camera: CameraPose | None = None  # intrinsics carried by the source (a bag's CameraInfo)
+    camera: CameraPose | None = None  # intrinsics carried by the source, used as they are
+    camera_info: Intrinsics | None = None   # the latest CameraInfo before it (a bag), raw: for the intake
 
 
 def image_folder_frames(folder, names_file=None, rate_hz: float = 30.0) -> Iterator[Frame]:
@@ -65,8 +67,10 @@ def video_frames(path, gray: bool = True) -> Iterator[Frame]:
 
 
 def bag_frames(path, topic: str | None = None) -> Iterator[Frame]:
-    """A rosbag2's image topic; undecodable messages come out as frames with an error."""
-    from .bag import iter_bag_frames
+    """A rosbag2's image topic, each frame with its latest CameraInfo (``camera_info``, raw: the
+    registration's :class:`~egoreg_ros.io.intake.FrameIntake` undistorts and size-checks);
+    undecodable messages come out as frames with an error."""
+    from .bag import iter_bag_images
     skipped: list[tuple[int, str]] = []
 
     def pending():
@@ -74,7 +78,7 @@ def bag_frames(path, topic: str | None = None) -> Iterator[Frame]:
             stamp, reason = skipped.pop(0)
             yield Frame(str(stamp), stamp * 1e-9, None, reason)
 
-    for bf in iter_bag_frames(path, topic, on_skip=lambda stamp, reason: skipped.append((stamp, reason))):
+    for im in iter_bag_images(path, topic, on_skip=lambda stamp, reason: skipped.append((stamp, reason))):
         yield from pending()
-        yield Frame(bf.name, bf.stamp_ns * 1e-9, bf.gray, "", bf.camera)
+        yield Frame(im.name, im.stamp_ns * 1e-9, im.gray, "", camera_info=im.intrinsics)
     yield from pending()

@@ -1,18 +1,20 @@
-"""The ``egoreg_localizer`` rclpy node (``ros2 run egoreg_ros localizer``; ``egoreg-localizer`` here).
+"""The ``egoreg_localizer`` rclpy node: ``ros2 run egoreg_ros localizer`` (``egoreg-localizer`` is a
+deprecated alias of the same entry point).
 
 A shell around plain objects: parameters are :class:`~egoreg_ros.config.LocalizerConfig`'s
 fields (descriptions from its metadata, values read back into a LocalizerConfig); each image
-is decoded by :mod:`egoreg_ros.io.image_codec`, paired with the latest CameraInfo
-(:mod:`egoreg_ros.io.camera_info`) or the ``camera_*`` parameters, pushed through the front end
-(pruning and the K+1 KLT window) and, if kept, offered to a
-:class:`~egoreg_ros.ros.worker.RegistrationWorker` that registers the newest
-eligible frame in its own thread, so the executor never waits for a registration. Results go
-out as ``~/pose`` (PoseWithCovarianceStamped, stamp = the image's), ``~/path`` and
-``/diagnostics``.
+is decoded by :mod:`egoreg_ros.io.image_codec`, taken in by
+:class:`~egoreg_ros.io.intake.FrameIntake` (the latest CameraInfo or the ``camera_*``
+parameters, undistortion, the size check: the same object offline registration uses), pushed
+through the front end (pruning and the K+1 KLT window) and, if kept, offered to a
+:class:`~egoreg_ros.ros.worker.RegistrationWorker` that registers the newest eligible frame in
+its own thread, so the executor never waits for a registration. Results go out as ``~/pose``
+(PoseWithCovarianceStamped, stamp = the image's), ``~/path`` and ``/diagnostics``.
 
 The localizer and front end come from factories (``config -> object``) so tests can run the
 node with doubles; the defaults are :class:`egoreg_ros.localizer.Localizer` and
-:class:`egoreg_ros.frontend.FrontEnd`.
+:class:`egoreg_ros.frontend.FrontEnd`. This is the one module of the package that imports
+rclpy at import time.
 """
 from __future__ import annotations
 
@@ -35,10 +37,15 @@ from collections import deque
 from dataclasses import fields
 from typing import Callable
 
-from ..io.camera_info import CameraInfoError, Undistorter, intrinsics_from_msg
-from ..geometry import CameraPose
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+
 from ..config import LocalizerConfig
+from ..io.camera_info import CameraInfoError
 from ..io.image_codec import ImageDecodeError, gray_from_compressed_msg, gray_from_image_msg
+from ..io.intake import WAITING, FrameIntake
+from .conversions import diagnostic_array, pose_msg, pose_stamped
 from .status import LocalizerStatus
 from .worker import Frame, Outcome, RegistrationWorker
 
@@ -68,205 +75,192 @@ def _startup_errors() -> tuple:
     return (StartupError, InputError, CamerasFileError, FileNotFoundError, ValueError, MapError)
 
 
-def _make_node_class():
-    """The Node subclass (built on first use so that importing this module needs no rclpy)."""
-    from rclpy.node import Node
-    from rcl_interfaces.msg import ParameterDescriptor
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+class LocalizerNode(Node):
+    """Subscribes to images and CameraInfo, publishes the registered camera pose.
 
-    class LocalizerNode(Node):
-        """Subscribes to images and CameraInfo, publishes the registered camera pose."""
+    Per image (executor thread): :meth:`_on_image` decodes, takes the frame in
+    (:class:`~egoreg_ros.io.intake.FrameIntake`), runs the front end and offers the kept frame
+    to the worker (:meth:`_offer`). Per registration (worker thread):
+    :meth:`_on_registration_result` publishes the pose, the path and the diagnostics.
+    """
 
-        def __init__(self, *, localizer_factory: Callable | None = None,
-                     frontend_factory: Callable | None = None, node_name: str = NODE_NAME, **kwargs):
-            super().__init__(node_name, **kwargs)
-            self.config = self._declare_config(ParameterDescriptor)
-            cfg = self.config
-            self.status = LocalizerStatus()
-            self._warned: dict[str, float] = {}
-            self._intrinsics = None
-            self._undistorter = None
-            self._path = deque(maxlen=cfg.path_max_length)
-            self._path_lock = threading.Lock()
-            # the map and the models: may raise (missing map...) before anything is subscribed
-            self.localizer = (localizer_factory or default_localizer_factory)(cfg)
-            self.frontend = (frontend_factory or default_frontend_factory)(cfg)
+    def __init__(self, *, localizer_factory: Callable | None = None,
+                 frontend_factory: Callable | None = None, node_name: str = NODE_NAME, **kwargs):
+        super().__init__(node_name, **kwargs)
+        self.config = self._declare_config()
+        cfg = self.config
+        self.status = LocalizerStatus()
+        self._warned: dict[str, float] = {}
+        self.intake = FrameIntake.from_config(cfg, warn=self._warn_distortion)
+        self._path = deque(maxlen=cfg.path_max_length)
+        self._path_lock = threading.Lock()
+        # the map and the models: may raise (missing map...) before anything is subscribed
+        self.localizer = (localizer_factory or default_localizer_factory)(cfg)
+        self.frontend = (frontend_factory or default_frontend_factory)(cfg)
+        self._create_publishers()
+        self.worker = RegistrationWorker(self._localize, self._on_registration_result,
+                                         cfg.max_registration_rate).start()
+        self._create_subscriptions()
+        self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
+        self._log_startup()
 
-            reliable10 = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-            latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
-            from diagnostic_msgs.msg import DiagnosticArray
-            from geometry_msgs.msg import PoseWithCovarianceStamped
-            from nav_msgs.msg import Path
-            from sensor_msgs.msg import CameraInfo, CompressedImage, Image
-            self.pose_pub = self.create_publisher(PoseWithCovarianceStamped, "~/pose", reliable10)
-            self.path_pub = self.create_publisher(Path, "~/path", latched)
-            self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", reliable10)
+    # ------------------------------------------------------------ set-up
+    def _declare_config(self) -> LocalizerConfig:
+        values = {}
+        for f in fields(LocalizerConfig):
+            desc = ParameterDescriptor(description=f.metadata["help"], dynamic_typing=True)
+            values[f.name] = self.declare_parameter(f.name, f.default, desc).value
+        try:
+            return LocalizerConfig.from_mapping(values)
+        except ValueError as exc:
+            raise StartupError(f"bad parameter: {exc}") from None
 
-            self.worker = RegistrationWorker(self._localize, self._publish, cfg.max_registration_rate).start()
-            image_qos = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE) if cfg.image_reliable \
-                else qos_profile_sensor_data
-            if cfg.compressed:
-                self.image_topic = cfg.image_topic.rstrip("/") + "/compressed"
-                self.create_subscription(CompressedImage, self.image_topic,
-                                         lambda m: self._on_image(m, gray_from_compressed_msg), image_qos)
-            else:
-                self.image_topic = cfg.image_topic
-                self.create_subscription(Image, self.image_topic, lambda m: self._on_image(m, gray_from_image_msg),
-                                         image_qos)
-            self.create_subscription(CameraInfo, cfg.camera_info_topic, self._on_camera_info, qos_profile_sensor_data)
-            self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
-            self.get_logger().info(
-                f"localizing {self.image_topic} against {cfg.map_path or '(no map path)'} with method "
-                f"{cfg.method}; poses on {self.resolve_topic_name('~/pose')} in frame {cfg.map_frame_id!r}")
-            defaults = LocalizerConfig().to_dict()
-            changed = {k: v for k, v in cfg.to_dict().items() if v != defaults[k] and k not in ("map_path", "method")}
-            if changed:
-                self.get_logger().info("parameters differing from the defaults: "
-                                       + ", ".join(f"{k}={v}" for k, v in sorted(changed.items())))
+    def _create_publishers(self) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PoseWithCovarianceStamped
+        from nav_msgs.msg import Path
+        reliable10 = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.pose_pub = self.create_publisher(PoseWithCovarianceStamped, "~/pose", reliable10)
+        self.path_pub = self.create_publisher(Path, "~/path", latched)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", reliable10)
 
-        # ------------------------------------------------------------ parameters
-        def _declare_config(self, ParameterDescriptor) -> LocalizerConfig:
-            values = {}
-            for f in fields(LocalizerConfig):
-                desc = ParameterDescriptor(description=f.metadata["help"], dynamic_typing=True)
-                values[f.name] = self.declare_parameter(f.name, f.default, desc).value
-            try:
-                return LocalizerConfig.from_mapping(values)
-            except ValueError as exc:
-                raise StartupError(f"bad parameter: {exc}") from None
+    def _create_subscriptions(self) -> None:
+        from sensor_msgs.msg import CameraInfo, CompressedImage, Image
+        cfg = self.config
+        image_qos = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE) if cfg.image_reliable \
+            else qos_profile_sensor_data
+        if cfg.compressed:
+            topic = cfg.image_topic.rstrip("/") + "/compressed"
+            self.create_subscription(CompressedImage, topic,
+                                     lambda m: self._on_image(m, gray_from_compressed_msg), image_qos)
+        else:
+            topic = cfg.image_topic
+            self.create_subscription(Image, topic, lambda m: self._on_image(m, gray_from_image_msg), image_qos)
+        self.image_topic = self.resolve_topic_name(topic)
+        self.camera_info_topic = self.resolve_topic_name(cfg.camera_info_topic)
+        self.create_subscription(CameraInfo, cfg.camera_info_topic, self._on_camera_info, qos_profile_sensor_data)
 
-        # ------------------------------------------------------------ callbacks
-        def _warn(self, key: str, text: str) -> None:
-            now = time.monotonic()
-            if now - self._warned.get(key, -1e9) >= WARN_THROTTLE_S:
-                self._warned[key] = now
-                self.get_logger().warning(text)
+    def _log_startup(self) -> None:
+        cfg = self.config
+        self.get_logger().info(
+            f"localizing {self.image_topic} against {cfg.map_path or '(no map path)'} with method "
+            f"{cfg.method}; poses on {self.resolve_topic_name('~/pose')} in frame {cfg.map_frame_id!r}")
+        defaults = LocalizerConfig().to_dict()
+        changed = {k: v for k, v in cfg.to_dict().items() if v != defaults[k] and k not in ("map_path", "method")}
+        if changed:
+            self.get_logger().info("parameters differing from the defaults: "
+                                   + ", ".join(f"{k}={v}" for k, v in sorted(changed.items())))
 
-        def _on_camera_info(self, msg) -> None:
-            try:
-                intr = intrinsics_from_msg(msg)
-            except CameraInfoError as exc:
-                self._warn("camera_info", f"ignoring CameraInfo on {self.config.camera_info_topic}: {exc}")
+    # ------------------------------------------------------------ executor side
+    def _warn(self, key: str, text: str) -> None:
+        now = time.monotonic()
+        if now - self._warned.get(key, -1e9) >= WARN_THROTTLE_S:
+            self._warned[key] = now
+            self.get_logger().warning(text)
+
+    def _warn_distortion(self, key: str, text: str) -> None:
+        self.get_logger().warning(text)       # once per CameraInfo change: not throttled
+
+    def _on_camera_info(self, msg) -> None:
+        try:
+            self.intake.camera_info_msg(msg)
+        except CameraInfoError as exc:
+            self._warn("camera_info", f"ignoring CameraInfo on {self.camera_info_topic}: {exc}")
+
+    def _on_image(self, msg, decode) -> None:
+        """One image message: decode, intake, front end, offer to the worker (never blocks)."""
+        self.status.count("received")
+        stamp_ns = int(msg.header.stamp.sec) * 10**9 + int(msg.header.stamp.nanosec)
+        try:
+            gray = decode(msg)
+        except ImageDecodeError as exc:
+            self.status.count("decode_failed")
+            self._warn("decode", f"skipping frame {stamp_ns} on {self.image_topic}: {exc}")
+            return
+        got = self.intake.take(gray, str(stamp_ns))
+        if got.status == WAITING:
+            self.status.count("waiting_for_camera_info")
+            self._warn("camera_info_wait",
+                       f"no CameraInfo received on {self.camera_info_topic} yet (and camera_fx is "
+                       f"not set): waiting, {self.status.waiting_for_camera_info} frame(s) skipped so far")
+            return
+        if not got.ok:
+            self.status.count("rejected")
+            self._warn("size", f"{got.reason}: frame skipped")
+            return
+        try:
+            state = self.frontend.push(got.gray, stamp_ns * 1e-9)
+            if not state.keep:
                 return
-            if self._intrinsics is not None and intr.key == self._intrinsics.key:
-                return
-            if intr.has_distortion:
-                if intr.can_undistort:
-                    self.get_logger().warning(
-                        f"CameraInfo has a {intr.distortion_model} distortion (D={list(intr.distortion)}): "
-                        f"frames are undistorted to K before registration")
-                else:
-                    self.get_logger().warning(
-                        f"CameraInfo distortion model {intr.distortion_model!r} is not supported: "
-                        f"frames are registered as if undistorted")
-            self._undistorter = Undistorter(intr) if intr.can_undistort else None
-            self._intrinsics = intr
+            window = self.frontend.snapshot()
+        except Exception as exc:   # one bad frame must not stop the node
+            self.status.count("rejected")
+            self._warn("frontend", f"front end failed on frame {stamp_ns}: {type(exc).__name__}: {exc}")
+            return
+        self._offer(Frame(stamp_ns, got.gray, got.camera, window=window, name=str(stamp_ns)))
 
-        def _camera_for(self, width: int, height: int) -> CameraPose | None:
-            cfg = self.config
-            if cfg.camera_fx > 0:
-                return CameraPose(name="", width=width, height=height, fx=cfg.camera_fx,
-                                  fy=cfg.camera_fy if cfg.camera_fy > 0 else cfg.camera_fx,
-                                  cx=cfg.camera_cx if cfg.camera_cx > 0 else (width - 1) / 2.0,
-                                  cy=cfg.camera_cy if cfg.camera_cy > 0 else (height - 1) / 2.0)
-            return self._intrinsics.camera if self._intrinsics is not None else None
+    def _offer(self, frame: Frame) -> None:
+        self.worker.offer(frame)
 
-        def _on_image(self, msg, decode) -> None:
-            self.status.count("received")
-            stamp_ns = int(msg.header.stamp.sec) * 10**9 + int(msg.header.stamp.nanosec)
-            try:
-                gray = decode(msg)
-            except ImageDecodeError as exc:
-                self.status.count("decode_failed")
-                self._warn("decode", f"skipping frame {stamp_ns} on {self.image_topic}: {exc}")
-                return
-            camera = self._camera_for(gray.shape[1], gray.shape[0])
-            if camera is None:
-                self.status.count("waiting_for_camera_info")
-                self._warn("camera_info_wait",
-                           f"no CameraInfo received on {self.config.camera_info_topic} yet (and camera_fx is "
-                           f"not set): waiting, {self.status.waiting_for_camera_info} frame(s) skipped so far")
-                return
-            if (camera.width, camera.height) != (gray.shape[1], gray.shape[0]):
-                self.status.count("rejected")
-                self._warn("size", f"image is {gray.shape[1]}x{gray.shape[0]} but CameraInfo says "
-                                   f"{camera.width}x{camera.height}: frame skipped")
-                return
-            if self._undistorter is not None and self.config.camera_fx <= 0:
-                gray = self._undistorter(gray)
-            try:
-                state = self.frontend.push(gray, stamp_ns * 1e-9)
-                if not state.keep:
-                    return
-                window = self.frontend.snapshot()
-            except Exception as exc:   # one bad frame must not stop the node
-                self.status.count("rejected")
-                self._warn("frontend", f"front end failed on frame {stamp_ns}: {type(exc).__name__}: {exc}")
-                return
-            self.worker.offer(Frame(stamp_ns, gray, camera, window=window, name=str(stamp_ns)))
+    # ------------------------------------------------------------ worker side
+    def _localize(self, frame: Frame):
+        return self.localizer.localize(frame.gray, frame.camera, window=frame.window, name=frame.name)
 
-        # ------------------------------------------------------------ worker side
-        def _localize(self, frame: Frame):
-            return self.localizer.localize(frame.gray, frame.camera, window=frame.window, name=frame.name)
+    def _on_registration_result(self, outcome: Outcome) -> None:
+        """One registration attempt finished (worker thread): publish, count, diagnose."""
+        res = outcome.result
+        ok = res is not None and not outcome.error and bool(res.success)
+        if ok:
+            self._publish_pose(res, outcome.frame.stamp_ns)
+        latency = time.monotonic() - outcome.frame.received
+        self.status.record(success=ok, reason=getattr(res, "reason", "") or "", error=outcome.error,
+                           inliers=getattr(res, "num_inliers", 0) or 0,
+                           matches=getattr(res, "num_matches", 0) or 0,
+                           latency_s=latency, stamp_ns=outcome.frame.stamp_ns, finished=outcome.finished)
+        if not ok:
+            self._warn("registration", f"frame {outcome.frame.stamp_ns} not registered: "
+                                       f"{outcome.error or getattr(res, 'reason', '')}")
+        self._publish_diagnostics()
 
-        def _publish(self, outcome: Outcome) -> None:
-            from .conversions import pose_msg, pose_stamped
-            res, cfg = outcome.result, self.config
-            ok = res is not None and not outcome.error and bool(res.success)
-            if ok:
-                msg = pose_msg(res, outcome.frame.stamp_ns, cfg.map_frame_id, cfg.keypoint_noise_px)
-                self.pose_pub.publish(msg)
-                with self._path_lock:
-                    self._path.append(pose_stamped(msg))
-                    self.path_pub.publish(self._path_msg(msg.header))
-            latency = time.monotonic() - outcome.frame.received
-            self.status.record(success=ok, reason=getattr(res, "reason", "") or "", error=outcome.error,
-                               inliers=getattr(res, "num_inliers", 0) or 0,
-                               matches=getattr(res, "num_matches", 0) or 0,
-                               latency_s=latency, stamp_ns=outcome.frame.stamp_ns, finished=outcome.finished)
-            if not ok:
-                self._warn("registration", f"frame {outcome.frame.stamp_ns} not registered: "
-                                           f"{outcome.error or getattr(res, 'reason', '')}")
-            self._publish_diagnostics()
+    def _publish_pose(self, res, stamp_ns: int) -> None:
+        cfg = self.config
+        msg = pose_msg(res, stamp_ns, cfg.map_frame_id, cfg.keypoint_noise_px)
+        self.pose_pub.publish(msg)
+        with self._path_lock:
+            self._path.append(pose_stamped(msg))
+            self.path_pub.publish(self._path_msg(msg.header))
 
-        def _path_msg(self, header):
-            from nav_msgs.msg import Path
-            path = Path()
-            path.header = header
-            path.poses = list(self._path)
-            return path
+    def _path_msg(self, header):
+        from nav_msgs.msg import Path
+        path = Path()
+        path.header = header
+        path.poses = list(self._path)
+        return path
 
-        def _publish_diagnostics(self) -> None:
-            from .conversions import diagnostic_array
-            report = self.status.report(frames=int(getattr(self.frontend, "frames", 0)),
-                                        pruned=int(getattr(self.frontend, "pruned", 0)),
-                                        dropped=self.worker.stats.dropped,
-                                        waiting_topic=self.config.camera_info_topic, image_topic=self.image_topic)
-            self.diag_pub.publish(diagnostic_array(report, self.get_clock().now().to_msg(),
-                                                   f"{self.get_name()}: registration", self.image_topic))
+    def _publish_diagnostics(self) -> None:
+        report = self.status.report(frames=int(getattr(self.frontend, "frames", 0)),
+                                    pruned=int(getattr(self.frontend, "pruned", 0)),
+                                    dropped=self.worker.stats.dropped,
+                                    waiting_topic=self.camera_info_topic, image_topic=self.image_topic)
+        self.diag_pub.publish(diagnostic_array(report, self.get_clock().now().to_msg(),
+                                               f"{self.get_name()}: registration", self.image_topic))
 
-        def close(self) -> None:
-            """Stop the worker (a running registration finishes) and destroy the node."""
-            if not self.worker.stop(timeout=30.0):
-                self.get_logger().error("registration worker did not stop within 30 s")
-            self.destroy_node()
-
-    return LocalizerNode
-
-
-_NODE_CLASS = None
+    def close(self) -> None:
+        """Stop the worker (a running registration finishes) and destroy the node."""
+        if not self.worker.stop(timeout=30.0):
+            self.get_logger().error("registration worker did not stop within 30 s")
+        self.destroy_node()
 
 
 def localizer_node_class():
-    global _NODE_CLASS
-    if _NODE_CLASS is None:
-        _NODE_CLASS = _make_node_class()
-    return _NODE_CLASS
+    """The node class (kept for callers of the earlier factory; use :class:`LocalizerNode`)."""
+    return LocalizerNode
 
 
 def parameters_help() -> str:
-    lines = ["usage: egoreg-localizer [--ros-args -p NAME:=VALUE ... | --params-file config/localizer.yaml]",
+    lines = ["usage: localizer [--ros-args -p NAME:=VALUE ... | --params-file config/localizer.yaml]",
              "", f"ROS 2 node {NODE_NAME}: registers camera frames against a map, publishes ~/pose, ~/path, "
              "/diagnostics.", "", "parameters (default):"]
     for f in fields(LocalizerConfig):
@@ -282,6 +276,9 @@ def main(argv=None, *, localizer_factory: Callable | None = None,
     from rclpy.utilities import remove_ros_args
 
     argv = list(sys.argv if argv is None else argv)
+    if argv and os.path.basename(argv[0]) == "egoreg-localizer":
+        print(f"{NODE_NAME}: note: egoreg-localizer is deprecated, run `localizer` "
+              "(ros2 run egoreg_ros localizer)", file=sys.stderr)
     try:
         rest = remove_ros_args(argv)[1:]
     except Exception as exc:   # rclpy's RCLInvalidROSArgsError: unreadable --params-file, bad --ros-args
@@ -299,7 +296,7 @@ def main(argv=None, *, localizer_factory: Callable | None = None,
     node = None
     try:
         try:
-            node = localizer_node_class()(localizer_factory=localizer_factory, frontend_factory=frontend_factory)
+            node = LocalizerNode(localizer_factory=localizer_factory, frontend_factory=frontend_factory)
         except _startup_errors() as exc:
             print(f"{NODE_NAME}: error: {exc}", file=sys.stderr)
             return 2
