@@ -87,6 +87,7 @@ class LocalizerNode(Node):
     def __init__(self, *, localizer_factory: Callable | None = None,
                  frontend_factory: Callable | None = None, node_name: str = NODE_NAME, **kwargs):
         super().__init__(node_name, **kwargs)
+        self._closing = False
         self.config = self._declare_config()
         cfg = self.config
         self.status = LocalizerStatus()
@@ -210,6 +211,16 @@ class LocalizerNode(Node):
 
     def _on_registration_result(self, outcome: Outcome) -> None:
         """One registration attempt finished (worker thread): publish, count, diagnose."""
+        if self._closing or not self.context.ok():
+            return          # shutting down: the registration that was in flight is abandoned
+        try:
+            self._handle_result(outcome)
+        except Exception:
+            if self._closing or not self.context.ok():
+                return      # the context went down while publishing (SIGINT/SIGTERM): nothing lost
+            raise
+
+    def _handle_result(self, outcome: Outcome) -> None:
         res = outcome.result
         ok = res is not None and not outcome.error and bool(res.success)
         if ok:
@@ -248,7 +259,11 @@ class LocalizerNode(Node):
                                                f"{self.get_name()}: registration", self.image_topic))
 
     def close(self) -> None:
-        """Stop the worker (a running registration finishes) and destroy the node."""
+        """Stop the worker (a running registration finishes, its result is not published) and
+        destroy the node."""
+        self._closing = True
+        if self.worker.busy:
+            self.get_logger().info("stopping: waiting for the registration in flight (its result is dropped)")
         if not self.worker.stop(timeout=30.0):
             self.get_logger().error("registration worker did not stop within 30 s")
         self.destroy_node()
@@ -266,6 +281,25 @@ def parameters_help() -> str:
     for f in fields(LocalizerConfig):
         lines.append(f"  {f.name} ({f.default!r}): {f.metadata['help']}")
     return "\n".join(lines)
+
+
+def load_native_libraries() -> None:
+    """Load pycolmap (and with it glog) before ``rclpy.init``, then give SIGTERM back its default action.
+
+    Importing pycolmap installs glog's failure-signal handler, SIGTERM included, which prints
+    a stack trace and aborts (exit 143, ``*** SIGTERM received``). Imported after rclpy.init
+    (as the first registration used to), it replaces rclpy's handler; imported before, rclpy's
+    handler chains into it. Resetting SIGTERM to SIG_DFL in between leaves rclpy's handler alone
+    in charge (it shuts the context down, spin returns, the node closes, exit 0). glog keeps
+    its crash handlers (SIGSEGV, SIGABRT, ...). A process that hosts this node next to others
+    should do the same before its own ``rclpy.init``.
+    """
+    import signal
+    try:
+        import pycolmap  # noqa: F401
+    except ImportError:      # the start-up error comes later, with the map
+        return
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def main(argv=None, *, localizer_factory: Callable | None = None,
@@ -292,6 +326,7 @@ def main(argv=None, *, localizer_factory: Callable | None = None,
               file=sys.stderr)
         return 2
     logging.basicConfig(level=logging.INFO, format="[%(levelname)s] [%(name)s]: %(message)s")
+    load_native_libraries()
     rclpy.init(args=argv)
     node = None
     try:
