@@ -1,6 +1,7 @@
 """Offline registration of a stream of query frames (what ``egoreg register`` and the
-benchmarks run): intrinsics per frame, the egocentric front end for sequences (pruning +
-K+1 window), the Localizer, one poses.csv row per frame.
+benchmarks run): intrinsics per frame (the node's :class:`~egoreg_ros.io.intake.FrameIntake`:
+a cameras file as fixed intrinsics, else the bag's CameraInfo, else a guess), the egocentric
+front end for sequences (pruning + K+1 window), the Localizer, one poses.csv row per frame.
 
 :func:`register_frames_tracked` (``egoreg register --track``) runs the continuous localizer
 of the node (:class:`~egoreg_ros.continuous.ContinuousLocalizer`) instead: a row for every
@@ -17,30 +18,13 @@ from dataclasses import replace
 from typing import Callable, Iterable
 
 from .geometry import CameraPose
+from .io.intake import SKIPPED, WAITING, FrameIntake, guess_intrinsics, intrinsics_lookup  # noqa: F401
 from .localizer import Localizer, PoseResult
 from .matchers import SequenceRequiredError
 from .io.poses import PoseLogWriter, PoseRow
 from .io.sources import Frame
 
 log = logging.getLogger(__name__)
-
-
-def guess_intrinsics(name: str, width: int, height: int) -> CameraPose:
-    """A pinhole guess (focal 1.2 x the longer side, centred) for frames without calibration;
-    PnP then estimates the focal length."""
-    f = 1.2 * max(width, height)
-    return CameraPose(name, width, height, f, f, (width - 1) / 2.0, (height - 1) / 2.0)
-
-
-def intrinsics_lookup(cameras: dict | None) -> Callable[[str], CameraPose | None] | None:
-    """name -> intrinsics from a cameras file; a file with a single row (a calibrated rig)
-    applies to every frame."""
-    if cameras is None:
-        return None
-    if len(cameras) == 1:
-        only = next(iter(cameras.values()))
-        return lambda name: replace(only, name=name)
-    return cameras.get
 
 
 def register_frames(localizer: Localizer, frames: Iterable[Frame],
@@ -50,8 +34,10 @@ def register_frames(localizer: Localizer, frames: Iterable[Frame],
                     register_only: set[str] | None = None) -> list[PoseRow]:
     """Register every frame; returns the rows (also written to ``writer`` as they come).
 
-    intrinsics: name -> intrinsics (``intrinsics_lookup``); None: the frame's own (a bag's
-    CameraInfo) or a guess that PnP refines.
+    intrinsics: name -> intrinsics (``intrinsics_lookup``), fixed intrinsics as the node's
+    ``camera_fx`` parameters are (a bag's CameraInfo is then ignored and frames are not
+    undistorted); None: the frame's CameraInfo (undistorted, size-checked), else a guess
+    that PnP refines.
     sequence: the frames are consecutive video frames: the front end prunes unstable ones
     and keeps the K+1 window that the temporal matcher (sp_temp) tracks through. Otherwise
     they are independent photos (no pruning, no window; sp_temp is refused).
@@ -68,18 +54,23 @@ def register_frames(localizer: Localizer, frames: Iterable[Frame],
     if sequence:
         from .frontend.front_end import FrontEnd
         frontend = FrontEnd(cfg)
+    intake = FrameIntake.from_lookup(intrinsics)
     rows = []
     n_ok = 0
     t_start = time.perf_counter()
     for i, fr in enumerate(frames):
+        if fr.camera_info is not None:
+            intake.camera_info(fr.camera_info)
         if register_only is not None and fr.name not in register_only:
             if frontend is not None:
                 if fr.image is None:
                     frontend.reset()
                 else:
-                    frontend.push(fr.image, fr.stamp)
+                    got = intake.take(fr.image, fr.name, camera=fr.camera)
+                    if got.ok:
+                        frontend.push(got.gray, fr.stamp)
             continue
-        row, res = _register_one(localizer, fr, intrinsics, frontend)
+        row, res = _register_one(localizer, fr, intake, frontend)
         rows.append(row)
         n_ok += row.registered
         if writer is not None:
@@ -93,40 +84,25 @@ def register_frames(localizer: Localizer, frames: Iterable[Frame],
     return rows
 
 
-def _frame_intrinsics(fr: Frame, intrinsics) -> tuple[CameraPose | None, bool, str]:
-    """(intrinsics, known, why skipped) for a frame with an image."""
-    h, w = fr.image.shape[:2]
-    known = True
-    if intrinsics is not None:
-        cam = intrinsics(fr.name)
-        if cam is None:
-            return None, False, "skipped: no intrinsics for this frame in the cameras file"
-    elif fr.camera is not None:
-        cam = fr.camera
-    else:
-        cam, known = guess_intrinsics(fr.name, w, h), False
-    if (cam.width, cam.height) != (w, h):
-        return None, False, f"skipped: image is {w}x{h}, intrinsics are for {cam.width}x{cam.height}"
-    return cam, known, ""
-
-
-def _register_one(localizer: Localizer, fr: Frame, intrinsics, frontend) -> tuple[PoseRow, PoseResult | None]:
+def _register_one(localizer: Localizer, fr: Frame, intake: FrameIntake,
+                  frontend) -> tuple[PoseRow, PoseResult | None]:
     if fr.image is None:
         log.warning("skipping frame %s: %s", fr.name, fr.error)
         if frontend is not None:
             frontend.reset()
         return PoseRow(fr.name, None, False, status=f"skipped: {fr.error}"), None
-    cam, known, skipped = _frame_intrinsics(fr, intrinsics)
-    if cam is None:
-        return PoseRow(fr.name, None, False, status=skipped), None
+    got = intake.take(fr.image, fr.name, camera=fr.camera)
+    if got.status in (SKIPPED, WAITING):       # WAITING cannot happen: offline intake guesses
+        return PoseRow(fr.name, None, False, status=f"skipped: {got.reason}"), None
+    cam, known, image = got.camera, got.known, got.gray
     window = None
     if frontend is not None:
-        state = frontend.push(fr.image, fr.stamp)
+        state = frontend.push(image, fr.stamp)
         if not state.keep:
             return PoseRow(fr.name, cam, False, status=f"pruned: {state.decision.reason}"), None
         if localizer.needs_tracks:
             window = state.snapshot
-    res = localizer.localize(fr.image, cam, window=window, name=fr.name, intrinsics_known=known)
+    res = localizer.localize(image, cam, window=window, name=fr.name, intrinsics_known=known)
     if not res.success:
         return PoseRow(fr.name, cam, False, res.num_inliers, res.time_s, None, res.num_matches,
                        f"failed: {res.reason}"), res
@@ -164,21 +140,25 @@ def register_frames_tracked(localizer: Localizer, frames: Iterable[Frame],
     inflight = None          # (due stamp, JobResult)
     last_start = -float("inf")
     rows = []
+    intake = FrameIntake.from_lookup(intrinsics)
     for i, fr in enumerate(frames):
+        out = None
+        if fr.camera_info is not None:
+            intake.camera_info(fr.camera_info)
         if fr.image is None:
             log.warning("skipping frame %s: %s", fr.name, fr.error)
             cl.reset()
             row = PoseRow(fr.name, None, False, status=f"skipped: {fr.error}", source="lost")
         else:
-            cam, known, skipped = _frame_intrinsics(fr, intrinsics)
-            if cam is None:
-                row, out = PoseRow(fr.name, None, False, status=skipped, source="lost"), None
+            got = intake.take(fr.image, fr.name, camera=fr.camera)
+            if not got.ok:
+                row = PoseRow(fr.name, None, False, status=f"skipped: {got.reason}", source="lost")
             else:
                 if inflight is not None and fr.stamp >= inflight[0]:
                     _apply(cl, inflight[1], on_registration)
                     inflight = None
                 t0 = time.perf_counter()
-                out = cl.on_frame(fr.image, fr.stamp, cam, name=fr.name, intrinsics_known=known)
+                out = cl.on_frame(got.gray, fr.stamp, got.camera, name=fr.name, intrinsics_known=got.known)
                 row = _tracked_row(out, time.perf_counter() - t0)
                 if out.job is not None and inflight is None and fr.stamp - last_start >= min_period:
                     last_start = fr.stamp
@@ -192,7 +172,7 @@ def register_frames_tracked(localizer: Localizer, frames: Iterable[Frame],
         if writer is not None:
             writer.write(row)
         if on_row is not None:
-            on_row(row, out if fr.image is not None else None)
+            on_row(row, out)
         level = logging.INFO if (i + 1) % 30 == 0 or i < 3 else logging.DEBUG
         log.log(level, "frame %d %s: %s (%s)", i + 1, fr.name, row.source, row.status)
     if inflight is not None:
