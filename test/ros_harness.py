@@ -15,8 +15,10 @@ FAKE_NODE = str(Path(__file__).resolve().parent / "fake_localizer_node.py")
 
 
 def run_fake_replay(bag, params: dict, domain_id: int, **kwargs) -> ReplayRun:
-    """run_replay with the node's localizer and front end replaced by the test doubles."""
-    return run_replay(bag, params, domain_id, node_script=FAKE_NODE, **kwargs)
+    """run_replay with the node's localizer and front end replaced by the test doubles. The
+    doubles answer registrations only (no correspondences to track), so the node runs as a
+    registration service (``track: false``) unless a test says otherwise."""
+    return run_replay(bag, {"track": False, **params}, domain_id, node_script=FAKE_NODE, **kwargs)
 
 
 def tagged_frames(n: int, width: int = 96, height: int = 72, seed: int = 0):

@@ -36,9 +36,11 @@ def bags(synthetic_scene, tmp_path_factory):
             for cond, folder in (("day", "images"), ("night", "images_night"))}
 
 
-def _replay(bag, map_dir, method="sift"):
-    run = run_replay(bag, {"map_path": str(map_dir), "method": method, "max_registration_rate": 0.0},
-                     allocate_domain_id(), rate=0.5)
+def _replay(bag, map_dir, method="sift", **params):
+    """The node as a registration service (``track: false``: one pose per registration); the
+    continuous localizer has its own replay test below."""
+    run = run_replay(bag, {"map_path": str(map_dir), "method": method, "max_registration_rate": 0.0,
+                           "track": False, **params}, allocate_domain_id(), rate=0.5)
     assert run.node_rc == 0 and run.play_rc == 0, run.node_log
     return run, match_ground_truth(run.poses, run.ground_truth)
 
@@ -80,3 +82,21 @@ def test_xfeat_replay_at_night(bags, synthetic_xfeat_map):
     assert err["unmatched"] == 0
     assert len(err["position_m"]) >= XFEAT_MIN_POSES, (run.counters(), run.node_log[-2000:])
     assert np.median(err["position_m"]) < XFEAT_MAX_MEDIAN_M
+
+
+def test_continuous_replay_publishes_tracked_poses_between_registrations(bags, synthetic_map):
+    """The default node (continuous localization) at a quarter of real time: poses for frames
+    between registrations (tracked), each with its image's stamp, none far from the ground
+    truth. Counts are loose (a loaded machine registers less often); accuracy is the check."""
+    run = run_replay(bags["day"], {"map_path": str(synthetic_map), "method": "sift", "max_registration_rate": 0.0},
+                     allocate_domain_id(), rate=0.25)
+    assert run.node_rc == 0 and run.play_rc == 0, run.node_log
+    err = match_ground_truth(run.poses, run.ground_truth)
+    c = run.counters()
+    assert err["unmatched"] == 0                       # every pose carries an image stamp
+    assert len(err["position_m"]) >= 1, (c, run.node_log[-3000:])
+    assert np.max(err["position_m"]) < 0.5             # never a jump (measured worst: see module doc)
+    assert c["poses_tracked"] + c["poses_registered"] == len(run.poses)
+    assert c["poses_tracked"] >= 1 and len(run.poses) > c["registrations_accepted"], c
+    stamps = [p.stamp_ns for p in run.poses]
+    assert stamps == sorted(stamps)                    # the pose stream never steps back in time

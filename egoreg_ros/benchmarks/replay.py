@@ -74,7 +74,10 @@ def summarize(run, duration_hint_s: float | None = None) -> dict:
                     "median_position_error_m": round(float(np.median(m["position_m"])), 3) if m["position_m"].size else None,
                     "median_rotation_error_deg": round(float(np.median(m["rotation_deg"])), 2) if m["rotation_deg"].size else None,
                     "p95_position_error_m": round(float(np.percentile(m["position_m"], 95)), 3) if m["position_m"].size else None,
-                    "poses_over_5m_off": int(np.count_nonzero(m["position_m"] > 5.0))})
+                    "max_position_error_m": round(float(m["position_m"].max()), 3) if m["position_m"].size else None,
+                    "poses_over_1m_off": int(np.count_nonzero(m["position_m"] > 1.0)),
+                    "poses_over_5m_off": int(np.count_nonzero(m["position_m"] > 5.0)),
+                    "position_nees_mean": round(float(np.mean(m["position_nees"])), 2) if m["position_nees"].size else None})
     if run.diagnostics:
         out["node_diagnostics"] = run.diagnostics[-1].values
     return out

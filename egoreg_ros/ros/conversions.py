@@ -33,15 +33,26 @@ def pose_covariance_row_major(result, keypoint_noise_px: float,
 def pose_msg(result, stamp_ns: int, frame_id: str, keypoint_noise_px: float = 1.0,
              loss_scale_px: float = PYCOLMAP_LOSS_SCALE_PX):
     """A successful PoseResult (cam_from_world) -> ``geometry_msgs/PoseWithCovarianceStamped``."""
+    return world_pose_msg(result.qvec, result.tvec, pose_covariance_row_major(result, keypoint_noise_px, loss_scale_px),
+                          stamp_ns, frame_id)
+
+
+def world_pose_msg(qvec_cw, tvec_cw, covariance, stamp_ns: int, frame_id: str):
+    """cam_from_world + the published 6x6 covariance (map frame, ROS order; 36 values or a
+    6x6 array) -> ``geometry_msgs/PoseWithCovarianceStamped`` (a tracked pose of the
+    continuous localizer, or a registration)."""
     from geometry_msgs.msg import PoseWithCovarianceStamped
     msg = PoseWithCovarianceStamped()
     msg.header.stamp = time_msg(stamp_ns)
     msg.header.frame_id = frame_id
-    center, q = world_pose(result.qvec, result.tvec)
+    center, q = world_pose(qvec_cw, tvec_cw)
     p, o = msg.pose.pose.position, msg.pose.pose.orientation
     p.x, p.y, p.z = (float(v) for v in center)
     o.w, o.x, o.y, o.z = (float(v) for v in q)
-    msg.pose.covariance = pose_covariance_row_major(result, keypoint_noise_px, loss_scale_px)
+    cov = np.asarray(covariance, dtype=np.float64).reshape(-1)
+    if cov.size != 36 or not np.all(np.isfinite(cov)):
+        cov = np.diag(np.full(6, UNKNOWN_VARIANCE)).reshape(-1)
+    msg.pose.covariance = [float(v) for v in cov]
     return msg
 
 

@@ -340,14 +340,19 @@ def worker_idle(diag: ReceivedDiagnostics) -> bool:
 
 def match_ground_truth(poses: list[ReceivedPose], ground_truth: dict) -> dict:
     """Per published pose with a ground truth of the same stamp: position (m) and rotation (deg) errors."""
-    pos, rot, unmatched = [], [], 0
+    pos, rot, nees, unmatched = [], [], [], 0
     for p in poses:
         gt = ground_truth.get(p.stamp_ns)
         if gt is None:
             unmatched += 1
             continue
-        pos.append(float(np.linalg.norm(p.position - gt[0])))
+        d = p.position - gt[0]
+        pos.append(float(np.linalg.norm(d)))
         rot.append(rotation_angle_deg(quat_to_rotmat(p.qvec), quat_to_rotmat(gt[1])))
+        try:
+            nees.append(float(d @ np.linalg.solve(np.asarray(p.covariance)[:3, :3], d)))
+        except np.linalg.LinAlgError:
+            pass
     n_gt = len(ground_truth)
     return {"position_m": np.array(pos), "rotation_deg": np.array(rot), "unmatched": unmatched,
-            "registered_fraction": len(pos) / n_gt if n_gt else 0.0}
+            "position_nees": np.array(nees), "registered_fraction": len(pos) / n_gt if n_gt else 0.0}

@@ -45,13 +45,14 @@ from ..config import LocalizerConfig
 from ..io.camera_info import CameraInfoError
 from ..io.image_codec import ImageDecodeError, gray_from_compressed_msg, gray_from_image_msg
 from ..io.intake import WAITING, FrameIntake
-from .conversions import diagnostic_array, pose_msg, pose_stamped
+from .conversions import diagnostic_array, pose_msg, pose_stamped, world_pose_msg
 from .status import LocalizerStatus
 from .worker import Frame, Outcome, RegistrationWorker
 
 NODE_NAME = "egoreg_localizer"
 DIAGNOSTICS_PERIOD_S = 1.0
 WARN_THROTTLE_S = 5.0
+PATH_PERIOD_S = 0.2
 
 
 class StartupError(Exception):
@@ -65,7 +66,7 @@ def default_localizer_factory(config: LocalizerConfig):
 
 def default_frontend_factory(config: LocalizerConfig):
     from ..frontend.front_end import FrontEnd
-    return FrontEnd(config)
+    return FrontEnd(config, prepare_all=bool(config.track))
 
 
 def _startup_errors() -> tuple:
@@ -95,9 +96,14 @@ class LocalizerNode(Node):
         self.intake = FrameIntake.from_config(cfg, warn=self._warn_distortion)
         self._path = deque(maxlen=cfg.path_max_length)
         self._path_lock = threading.Lock()
+        self._path_published = -float("inf")
         # the map and the models: may raise (missing map...) before anything is subscribed
         self.localizer = (localizer_factory or default_localizer_factory)(cfg)
         self.frontend = (frontend_factory or default_frontend_factory)(cfg)
+        self.continuous = None
+        if cfg.track:   # continuous localization: a pose for every frame (egoreg_ros.continuous)
+            from ..continuous import ContinuousLocalizer
+            self.continuous = ContinuousLocalizer(self.localizer, cfg, frontend=self.frontend)
         self._create_publishers()
         self.worker = RegistrationWorker(self._localize, self._on_registration_result,
                                          cfg.max_registration_rate).start()
@@ -124,6 +130,8 @@ class LocalizerNode(Node):
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.pose_pub = self.create_publisher(PoseWithCovarianceStamped, "~/pose", reliable10)
+        # each accepted raw registration (stamp = its image's, older than ~/pose's), for debugging
+        self.registration_pub = self.create_publisher(PoseWithCovarianceStamped, "~/registration", reliable10)
         self.path_pub = self.create_publisher(Path, "~/path", latched)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", reliable10)
 
@@ -191,6 +199,9 @@ class LocalizerNode(Node):
             self.status.count("rejected")
             self._warn("size", f"{got.reason}: frame skipped")
             return
+        if self.continuous is not None:
+            self._track(got, stamp_ns)
+            return
         try:
             state = self.frontend.push(got.gray, stamp_ns * 1e-9)
             if not state.keep:
@@ -202,11 +213,33 @@ class LocalizerNode(Node):
             return
         self._offer(Frame(stamp_ns, got.gray, got.camera, window=window, name=str(stamp_ns)))
 
+    def _track(self, got, stamp_ns: int) -> None:
+        """Continuous localization of one frame: front end + tracking + gates on this thread,
+        the pose published now (stamp = the image's), a kept frame offered for registration."""
+        try:
+            out = self.continuous.on_frame(got.gray, stamp_ns * 1e-9, got.camera, name=str(stamp_ns),
+                                           intrinsics_known=got.known)
+        except Exception as exc:   # one bad frame must not stop the node
+            self.status.count("rejected")
+            self._warn("frontend", f"front end / tracking failed on frame {stamp_ns}: {type(exc).__name__}: {exc}")
+            return
+        self.status.record_frame(out.source, out.state, out.track_time_s, out.tracked_points)
+        if out.has_pose:
+            self._publish_msg(world_pose_msg(out.qvec, out.tvec, out.covariance, stamp_ns, self.config.map_frame_id))
+        elif out.source == "gated":
+            self._warn("gated", f"frame {stamp_ns}: {out.reason}")
+        if out.job is not None:
+            self._offer(Frame(stamp_ns, got.gray, got.camera, window=out.job.window, name=str(stamp_ns),
+                              job=out.job))
+
     def _offer(self, frame: Frame) -> None:
         self.worker.offer(frame)
 
     # ------------------------------------------------------------ worker side
     def _localize(self, frame: Frame):
+        if self.continuous is not None and frame.job is not None:
+            # registration (or replenishment), then the gate and the tracker's re-seed, all here
+            return self.continuous.apply(self.continuous.register(frame.job))
         return self.localizer.localize(frame.gray, frame.camera, window=frame.window, name=frame.name)
 
     def _on_registration_result(self, outcome: Outcome) -> None:
@@ -221,9 +254,18 @@ class LocalizerNode(Node):
             raise
 
     def _handle_result(self, outcome: Outcome) -> None:
-        res = outcome.result
+        res, judged = outcome.result, None
+        if self.continuous is not None and hasattr(res, "verdict"):   # a JobResult
+            judged, res = res, res.result
         ok = res is not None and not outcome.error and bool(res.success)
-        if ok:
+        if judged is not None:
+            self.status.record_verdict(judged.verdict)
+            if judged.accepted:
+                self.registration_pub.publish(pose_msg(res, outcome.frame.stamp_ns, self.config.map_frame_id,
+                                                       self.config.keypoint_noise_px))
+            elif judged.verdict in ("gated", "rejected", "stale"):
+                self._warn("gate", f"registration of frame {outcome.frame.stamp_ns} {judged.verdict}: {judged.reason}")
+        elif ok:
             self._publish_pose(res, outcome.frame.stamp_ns)
         latency = time.monotonic() - outcome.frame.received
         self.status.record(success=ok, reason=getattr(res, "reason", "") or "", error=outcome.error,
@@ -237,11 +279,18 @@ class LocalizerNode(Node):
 
     def _publish_pose(self, res, stamp_ns: int) -> None:
         cfg = self.config
-        msg = pose_msg(res, stamp_ns, cfg.map_frame_id, cfg.keypoint_noise_px)
+        self._publish_msg(pose_msg(res, stamp_ns, cfg.map_frame_id, cfg.keypoint_noise_px))
+
+    def _publish_msg(self, msg) -> None:
+        """~/pose and the path that follows it (the path, up to path_max_length poses, goes out
+        at most PATH_PERIOD_S apart: at camera rate it would cost the callback milliseconds)."""
         self.pose_pub.publish(msg)
         with self._path_lock:
             self._path.append(pose_stamped(msg))
-            self.path_pub.publish(self._path_msg(msg.header))
+            now = time.monotonic()
+            if now - self._path_published >= PATH_PERIOD_S:
+                self._path_published = now
+                self.path_pub.publish(self._path_msg(msg.header))
 
     def _path_msg(self, header):
         from nav_msgs.msg import Path

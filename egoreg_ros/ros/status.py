@@ -48,6 +48,12 @@ class LocalizerStatus:
         self.last_stamp_ns = 0
         self._latencies = deque(maxlen=latency_window)   # seconds, offer -> publish
         self._attempt_times = deque(maxlen=latency_window)
+        # continuous localization: per-frame sources, the state, the camera-thread tracking time
+        self.sources = {s: 0 for s in ("registered", "tracked", "gated", "lost", "pruned")}
+        self.verdicts: dict[str, int] = {}
+        self.state = ""                   # "" (not tracking), lost, tracking, registered
+        self.last_tracked_points = 0
+        self._track_times = deque(maxlen=latency_window)
 
     def count(self, what: str) -> None:
         with self._lock:
@@ -75,6 +81,19 @@ class LocalizerStatus:
                 self.consecutive_failures += 1
                 self.last_reason = reason
 
+    def record_frame(self, source: str, state: str, track_time_s: float, tracked_points: int) -> None:
+        """One frame of the continuous localizer (its source, the state after it)."""
+        with self._lock:
+            self.sources[source] = self.sources.get(source, 0) + 1
+            self.state = state
+            self.last_tracked_points = int(tracked_points)
+            self._track_times.append(float(track_time_s))
+
+    def record_verdict(self, verdict: str) -> None:
+        """What the gate made of one registration (accepted, confirmed, gated, rejected, ...)."""
+        with self._lock:
+            self.verdicts[verdict] = self.verdicts.get(verdict, 0) + 1
+
     def report(self, *, frames: int, pruned: int, dropped: int, waiting_topic: str = "",
                image_topic: str = "") -> StatusReport:
         """The current status; ``frames``/``pruned`` from the front end, ``dropped`` from the worker."""
@@ -97,6 +116,20 @@ class LocalizerStatus:
                 ("registration_rate_hz", f"{rate:.2f}"),
                 ("last_failure_reason", self.last_reason),
             ]
+            if self.state:
+                trk = np.array(self._track_times) * 1e3
+                v = self.verdicts
+                values += [
+                    ("state", self.state), ("tracked_points", self.last_tracked_points),
+                    ("poses_registered", self.sources["registered"]), ("poses_tracked", self.sources["tracked"]),
+                    ("frames_gated", self.sources["gated"]), ("frames_lost", self.sources["lost"]),
+                    ("registrations_accepted", sum(v.get(k, 0) for k in ("accepted", "confirmed", "recovered",
+                                                                          "cold_start"))),
+                    ("registrations_gated", v.get("gated", 0)),
+                    ("registrations_rejected", v.get("rejected", 0) + v.get("stale", 0)),
+                    ("tracking_latency_median_ms", f"{np.median(trk):.2f}" if trk.size else ""),
+                    ("tracking_latency_p95_ms", f"{np.percentile(trk, 95):.2f}" if trk.size else ""),
+                ]
             if self.errors and self.last_error and (self.last_reason == self.last_error):
                 level, message = ERROR, f"localizer error: {self.last_error}"
             elif self.consecutive_failures >= ERROR_AFTER_FAILURES:
@@ -112,4 +145,8 @@ class LocalizerStatus:
                 level, message = WARN, f"last registration failed: {self.last_reason}"
             else:
                 level, message = OK, f"registered ({self.last_inliers} inliers)"
+            if self.state in ("tracking", "registered") and level != ERROR:
+                level, message = OK, f"{self.state} ({self.last_tracked_points} points)"
+            elif self.state == "lost" and level == OK:
+                level, message = WARN, "lost: waiting for a registration"
         return StatusReport(level, message, [(k, str(v)) for k, v in values])

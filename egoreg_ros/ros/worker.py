@@ -28,6 +28,7 @@ class Frame:
     window: Any = None            # front-end window snapshot (immutable) or None
     name: str = ""
     received: float = field(default_factory=time.monotonic)   # monotonic time it was offered
+    job: Any = None               # the continuous localizer's Job for this frame, if it runs
 
 
 @dataclass
