@@ -1,10 +1,15 @@
 """``egoreg demo``: the whole product on the built-in synthetic landmark.
 
 Generates the synthetic landmark (``egoreg synth``), builds its map from the daytime photo
-collection (``egoreg map build``, intrinsics fixed, aligned to the ground truth), registers
-one egocentric sequence by day and by night as a camera stream (pruning + KLT window), and
-prints the error table (``egoreg eval``). Everything goes under --out; a second run reuses
-the data and the map.
+collection (``egoreg map build``, SIFT and XFeat, intrinsics fixed, aligned to the ground
+truth), then runs the continuous localizer the node runs (pruning, KLT window, registration,
+tracking between registrations, gates) on one egocentric walk by day (``sift`` and the
+paper's full method ``sp_temp``) and by night (``xfeat``, the method that holds at night,
+beside ``sp_temp``), as a 30 Hz camera stream whose registrations take effect when they
+finish. It prints per run the frames with a pose, where the poses came from and their errors
+against the ground truth, and writes a top-view plot of the ground-truth path with the
+registered and the tracked poses (``top_view.png``). Everything goes under --out; a second
+run reuses the data and the map.
 """
 from __future__ import annotations
 
@@ -14,13 +19,20 @@ from pathlib import Path
 
 log = logging.getLogger(__name__)
 
+DAY_METHODS = "sift,sp_temp"
+NIGHT_METHODS = "xfeat,sp_temp"
+
 
 def register(sub) -> None:
     p = sub.add_parser("demo", help="synthetic landmark -> map -> day/night registration -> error table",
                        description=__doc__.split("\n\n")[1])
     p.add_argument("--out", default="egoreg-demo", help="working folder (default: ./egoreg-demo)")
     p.add_argument("--seed", type=int, default=0, help="synthetic scene seed (default: 0)")
-    p.add_argument("--methods", default="sift", help="comma-separated methods to compare (default: sift)")
+    p.add_argument("--methods", default=None,
+                   help=f"comma-separated methods for both walks (default: {DAY_METHODS} by day, "
+                        f"{NIGHT_METHODS} by night)")
+    p.add_argument("--day-methods", default=DAY_METHODS, help=f"methods by day (default: {DAY_METHODS})")
+    p.add_argument("--night-methods", default=NIGHT_METHODS, help=f"methods by night (default: {NIGHT_METHODS})")
     p.add_argument("--frames", type=int, default=0, help="frames per sequence (default: the generator's)")
     p.add_argument("--fresh", action="store_true", help="regenerate the data and rebuild the map")
     p.set_defaults(func=run)
@@ -44,16 +56,17 @@ def _map_has(map_dir: Path, kinds: list) -> bool:
 
 
 def run(args) -> int:
-    from ..io.cameras import read_cameras_csv
     from ..config import LocalizerConfig
     from ..eval.accuracy import evaluate, format_table
+    from ..eval.continuous import continuous_stats, format_continuous, plot_top_view
+    from ..io.cameras import read_cameras_csv
+    from ..io.labels import registrable_frames
+    from ..io.poses import PoseLogWriter, read_poses_csv
+    from ..io.sources import image_folder_frames
     from ..localizer import Localizer
     from ..map.build import MapBuildOptions, build_map
     from ..map.format import LocalizationMap
-    from ..io.labels import registrable_frames
-    from ..io.poses import PoseLogWriter, read_poses_csv
-    from ..registration import intrinsics_lookup, register_frames
-    from ..io.sources import image_folder_frames
+    from ..registration import intrinsics_lookup, register_frames_tracked
     from ..synth import generate
     from . import CliError
 
@@ -67,9 +80,10 @@ def run(args) -> int:
         print(f"      done in {time.perf_counter() - t0:.0f} s", flush=True)
     else:
         print(f"[1/4] reusing the synthetic landmark in {data}", flush=True)
-    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    split = lambda text: [m.strip() for m in text.split(",") if m.strip()]  # noqa: E731
+    plan = {"day": split(args.methods or args.day_methods), "night": split(args.methods or args.night_methods)}
     try:
-        cfgs = {m: LocalizerConfig(map_path=str(map_dir), method=m) for m in methods}
+        cfgs = {m: LocalizerConfig(map_path=str(map_dir), method=m, track=True) for ms in plan.values() for m in ms}
     except ValueError as exc:
         raise CliError(str(exc)) from None
     kinds = sorted({c.feature_kind for c in cfgs.values()} | {"sift"}, key=lambda k: k != "sift")
@@ -77,7 +91,7 @@ def run(args) -> int:
         print(f"[2/4] building the map ({', '.join(kinds)} features) from the daytime photos -> {map_dir}",
               flush=True)
         build_map(data / "images", map_dir, cameras_csv=data / "cameras.csv", align_csv=data / "cameras.csv",
-                  options=MapBuildOptions(features=kinds), overwrite=True)
+                  options=MapBuildOptions(features=kinds, xfeat_matcher="xfeat"), overwrite=True)
     else:
         print(f"[2/4] reusing the map in {map_dir}", flush=True)
     lmap = LocalizationMap(map_dir)
@@ -87,36 +101,41 @@ def run(args) -> int:
 
     seq = sorted(p for p in (data / "sequences").iterdir() if p.is_dir())[0]
     gt = read_cameras_csv(seq / "cameras.csv")
-    rows, rows_in_view = [], []
     in_view = registrable_frames(seq)
-    print(f"[3/4] registering sequence {seq.name} ({len(gt)} frames at 30 Hz) by day and by night", flush=True)
-    for cond, folder in (("day", "images"), ("night", "images_night")):
+    print(f"[3/4] continuous localization of walk {seq.name} ({len(gt)} frames at 30 Hz, registrations take effect "
+          "when they finish, as in the node)", flush=True)
+    results, rows_eval, rows_in_view, runs = [], [], [], {}
+    for cond, methods in plan.items():
+        folder = seq / ("images" if cond == "day" else "images_night")
         for m in methods:
             loc = Localizer(cfgs[m], map=lmap)
             poses = out / f"poses-{seq.name}-{cond}-{m}.csv"
             t0 = time.perf_counter()
-            done = [0, 0]
-
-            def progress(row, res, _d=done, _label=f"{cond}/{m}"):
-                _d[0] += 1
-                _d[1] += row.registered
-                if _d[0] % 25 == 0 or _d[0] == len(gt):
-                    print(f"      {_label}: {_d[0]}/{len(gt)} frames, {_d[1]} registered", flush=True)
             with PoseLogWriter(poses, overwrite=True) as w:
-                res_rows = register_frames(loc, image_folder_frames(seq / folder), intrinsics_lookup(gt),
-                                           sequence=True, writer=w, on_row=progress)
-            pruned = sum(r.status.startswith("pruned") for r in res_rows)
+                rows = register_frames_tracked(loc, image_folder_frames(seq / folder), intrinsics_lookup(gt),
+                                               writer=w)
+            s = continuous_stats(rows, gt)
+            label = f"{cond} {m}"
+            results.append((label, s))
+            runs[label] = rows
+            b = s["by_source"]
+            print(f"      {label}: {sum(r.registered for r in rows)}/{len(rows)} frames with a pose "
+                  f"({b.get('registered', 0)} registered, {b.get('tracked', 0)} tracked; {b.get('pruned', 0)} pruned, "
+                  f"{b.get('lost', 0) + b.get('gated', 0)} without a pose), tracked median error "
+                  f"{s['tracked_median_m']:.3f} m, {s['over_1m']} poses > 1 m off, in "
+                  f"{time.perf_counter() - t0:.0f} s -> {poses}", flush=True)
             est = read_poses_csv(poses)
-            s = evaluate(gt, est).stats()
-            rows.append((f"{cond} {m}", s))
-            rows_in_view.append((f"{cond} {m}", evaluate(gt, est, in_view).stats()))
-            print(f"      {cond}/{m}: {s['registered']}/{s['total']} registered ({pruned} pruned as unstable) "
-                  f"in {time.perf_counter() - t0:.0f} s -> {poses}", flush=True)
-    print("[4/4] errors against the ground truth (unregistered and pruned frames count as failures)\n")
-    print("all frames:")
-    print(format_table(rows))
+            rows_eval.append((label, evaluate(gt, est).stats()))
+            rows_in_view.append((label, evaluate(gt, est, in_view).stats()))
+    plot = out / "top_view.png"
+    plot_top_view(gt, runs, plot, title=f"walk {seq.name}: ground truth, registered and tracked poses")
+    print("[4/4] the pose stream against the ground truth\n")
+    print(format_continuous(results))
+    print("\nerrors of every frame's pose (frames without a pose count as failures):")
+    print(format_table(rows_eval))
     print(f"\nthe {len(in_view)} steady frames that see the landmark (the others look away after a head "
           "turn, or are smeared by it):")
     print(format_table(rows_in_view))
-    print(f"\ndemo finished in {time.perf_counter() - t_start:.0f} s; outputs in {out}/")
+    print(f"\ntop view: {plot}")
+    print(f"demo finished in {time.perf_counter() - t_start:.0f} s; outputs in {out}/")
     return 0
