@@ -110,14 +110,17 @@ def run(args) -> int:
                 folder = seq / ("images" if cond == "day" else "images_night")
                 for m in methods:
                     loc = Localizer(LocalizerConfig(**{**cfgs[m].to_dict(), "map_path": str(lmap.path)}), map=lmap)
-                    regs = []
+                    regs, track_s = [], []
                     out = work / f"{label.replace('/', '-')}-{cond}-{m}-tracked.csv"
                     t0 = time.perf_counter()
                     with PoseLogWriter(out, overwrite=True) as w:
                         rows = register_frames_tracked(loc, image_folder_frames(folder, rate_hz=fps),
                                                        intrinsics_lookup(gt), writer=w, latency_s=args.latency,
-                                                       on_registration=regs.append)
+                                                       on_registration=regs.append,
+                                                       on_row=lambda r, o: o is not None and track_s.append(o.track_time_s))
                     s = continuous_stats(rows, gt, scored)
+                    s["track_ms_median"] = float(np.median(track_s) * 1e3) if track_s else float("nan")
+                    s["track_ms_p95"] = float(np.percentile(track_s, 95) * 1e3) if track_s else float("nan")
                     s.update(_registration_stats(regs, gt, rows))
                     s["wall_s"] = time.perf_counter() - t0
                     key = f"{label} {cond} {m}"
@@ -130,7 +133,8 @@ def run(args) -> int:
     for key, s in table:
         print(f"  {key}: first pose at frame {s['first_pose_frame']} "
               f"{s['first_pose_error_m']:.3f} m off; first registration {s['first_registration_error_m']:.3f} m off; "
-              f"registration median {s['registration_time_median_s']:.2f} s; verdicts {s['verdicts']}")
+              f"registration median {s['registration_time_median_s']:.2f} s; verdicts {s['verdicts']}; "
+              f"tracking + gates {s['track_ms_median']:.1f} ms median, {s['track_ms_p95']:.1f} ms p95 per frame")
     if args.json:
         Path(args.json).write_text(json.dumps({"machine": f"{platform.machine()} {platform.processor()}",
                                                "latency": args.latency, "results": results}, indent=2, default=str))
