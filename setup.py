@@ -18,7 +18,9 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
-        ("share/" + PACKAGE + "/config", glob("config/*.yaml") + glob("config/*.npz") + glob("config/*.md")),
+        ("share/" + PACKAGE + "/config", glob("config/*.yaml") + glob("config/*.npz") + glob("config/*.md")
+         + glob("config/*.xml")),
+        ("share/" + PACKAGE + "/launch", glob("launch/*.launch.py")),
     ],
     python_requires=">=3.10",
     install_requires=[
@@ -27,6 +29,7 @@ setup(
         "opencv-python-headless>=4.8",
         "pycolmap>=4.2,<4.3",
         "rosbags>=0.10",
+        "faiss-cpu",
         "pyyaml",
     ],
     extras_require={

@@ -2,8 +2,9 @@
 #   ros2 run egoreg_ros localizer --ros-args --params-file config/localizer.yaml
 # Each value is the default of egoreg_ros.config.LocalizerConfig (a test keeps them equal;
 # regenerate with `python -m egoreg_ros.config > config/localizer.yaml`);
-# set map_path to the map folder made by `egoreg map build`.
-egoreg_localizer:
+# set map_path to the map folder made by `egoreg map build`. Keyed /** so that it applies
+# under any node name or namespace (ros2 launch egoreg_ros localizer.launch.py namespace:=rig).
+/**:
   ros__parameters:
     # Localization map folder (made by `egoreg map build`).
     map_path: ""
@@ -62,12 +63,13 @@ egoreg_localizer:
     # Track in local-contrast-normalised frames (LK assumes constant brightness, which night frames
     # break).
     klt_normalize_contrast: true
-    # sensor_msgs/Image topic.
-    image_topic: "/camera/image_raw"
+    # sensor_msgs/Image topic (relative: resolved in the node's namespace, so `__ns:=/rig` reads
+    # /rig/camera/image_raw).
+    image_topic: "camera/image_raw"
     # Subscribe to <image_topic>/compressed (sensor_msgs/CompressedImage) instead of raw images.
     compressed: false
-    # sensor_msgs/CameraInfo topic.
-    camera_info_topic: "/camera/camera_info"
+    # sensor_msgs/CameraInfo topic (relative, as image_topic).
+    camera_info_topic: "camera/camera_info"
     # Subscribe to images with reliable QoS instead of sensor-data (best effort): no loss of large
     # raw images (> 0.5 MB) from reliable publishers such as ros2 bag play, but no match with
     # best-effort camera drivers.

@@ -5,7 +5,7 @@
 #       --params-file config/localizer_realtime.yaml -p map_path:=/path/to/map
 # The paper's settings (retrieval of the top 25 images, graphs of 1024 keypoints per side)
 # are the defaults; this trades some of their reach at night for the pose rate.
-egoreg_localizer:
+/**:
   ros__parameters:
     # database images matched per frame (default 25)
     retrieval_top_k: 5

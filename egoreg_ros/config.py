@@ -60,10 +60,12 @@ class LocalizerConfig:
     klt_normalize_contrast: bool = _f(True, "Track in local-contrast-normalised frames (LK assumes constant "
                                       "brightness, which night frames break).")
     # --- ROS only
-    image_topic: str = _f("/camera/image_raw", "sensor_msgs/Image topic.", cli=False)
+    image_topic: str = _f("camera/image_raw", "sensor_msgs/Image topic (relative: resolved in the node's "
+                          "namespace, so `__ns:=/rig` reads /rig/camera/image_raw).", cli=False)
     compressed: bool = _f(False, "Subscribe to <image_topic>/compressed (sensor_msgs/CompressedImage) "
                           "instead of raw images.", cli=False)
-    camera_info_topic: str = _f("/camera/camera_info", "sensor_msgs/CameraInfo topic.", cli=False)
+    camera_info_topic: str = _f("camera/camera_info", "sensor_msgs/CameraInfo topic (relative, as image_topic).",
+                                cli=False)
     image_reliable: bool = _f(False, "Subscribe to images with reliable QoS instead of sensor-data (best effort): "
                               "no loss of large raw images (> 0.5 MB) from reliable publishers such as "
                               "ros2 bag play, but no match with best-effort camera drivers.", cli=False)
@@ -181,17 +183,22 @@ def read_params_file(path, node_name: str = "egoreg_localizer") -> dict:
     return dict(data)
 
 
-def params_yaml(node_name: str = "egoreg_localizer") -> str:
+PARAMS_KEY = "/**"   # a params file's node key: any node name, any namespace
+
+
+def params_yaml() -> str:
     """config/localizer.yaml, generated from the dataclass: every field with its help as a
-    comment and its default (``python -m egoreg_ros.config > config/localizer.yaml``)."""
+    comment and its default (``python -m egoreg_ros.config > config/localizer.yaml``), keyed
+    ``/**:`` so that it applies to the node under any name or namespace."""
     import json
     import textwrap
     out = ["# Parameters of the egoreg_localizer node (ROS 2 params file).",
            "#   ros2 run egoreg_ros localizer --ros-args --params-file config/localizer.yaml",
            "# Each value is the default of egoreg_ros.config.LocalizerConfig (a test keeps them equal;",
            "# regenerate with `python -m egoreg_ros.config > config/localizer.yaml`);",
-           "# set map_path to the map folder made by `egoreg map build`.",
-           f"{node_name}:", "  ros__parameters:"]
+           "# set map_path to the map folder made by `egoreg map build`. Keyed /** so that it applies",
+           "# under any node name or namespace (ros2 launch egoreg_ros localizer.launch.py namespace:=rig).",
+           f"{PARAMS_KEY}:", "  ros__parameters:"]
     for f in fields(LocalizerConfig):
         for line in textwrap.wrap(f.metadata["help"], 94, break_on_hyphens=False):
             out.append(f"    # {line}")

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-PACKAGE_FILES = ["egoreg_ros", "config", "resource", "package.xml", "setup.py", "setup.cfg"]
+PACKAGE_FILES = ["egoreg_ros", "config", "launch", "resource", "package.xml", "setup.py", "setup.cfg"]
 
 
 def _colcon() -> str | None:
@@ -48,6 +48,7 @@ def test_colcon_build_gives_the_ros2_run_layout(tmp_path):
     assert (install / "share" / "egoreg_ros" / "package.xml").is_file()
     assert (install / "share" / "ament_index" / "resource_index" / "packages" / "egoreg_ros").is_file()
     assert (install / "share" / "egoreg_ros" / "config" / "localizer.yaml").is_file()
+    assert (install / "share" / "egoreg_ros" / "launch" / "localizer.launch.py").is_file()
     # the installed entry script reaches the node's main (from the installed copy, not this checkout)
     site = next(install.glob("lib/python3*/site-packages"))
     run_env = dict(os.environ, PYTHONPATH=str(site))

@@ -12,7 +12,7 @@ YAML = Path(__file__).resolve().parents[1] / "config" / "localizer.yaml"
 
 
 def test_yaml_values_equal_the_dataclass_defaults():
-    params = yaml.safe_load(YAML.read_text())["egoreg_localizer"]["ros__parameters"]
+    params = yaml.safe_load(YAML.read_text())["/**"]["ros__parameters"]
     assert set(params) == {f.name for f in fields(LocalizerConfig)}
     for f in fields(LocalizerConfig):
         assert params[f.name] == f.default and type(params[f.name]) is type(f.default), f.name
@@ -51,7 +51,7 @@ def test_realtime_preset_names_only_known_parameters():
     import yaml
     from egoreg_ros.config import LocalizerConfig
     path = YAML.parent / "localizer_realtime.yaml"
-    params = yaml.safe_load(path.read_text())["egoreg_localizer"]["ros__parameters"]
+    params = yaml.safe_load(path.read_text())["/**"]["ros__parameters"]
     known = LocalizerConfig().to_dict()
     assert params and set(params) <= set(known), set(params) - set(known)
     cfg = LocalizerConfig.from_yaml(path)
