@@ -86,6 +86,22 @@
     camera_cx: 0.0
     # Principal point y for camera_fx intrinsics, OpenCV pixel convention (0: the image centre).
     camera_cy: 0.0
+    # The camera's optical frame (z forward, x right, y down); empty: the image header's frame_id.
+    camera_frame_id: ""
+    # Publish the pose of this frame (e.g. base_link) instead of the camera's, through
+    # base_to_camera; empty: the camera optical frame's pose.
+    base_frame_id: ""
+    # Static transform of the camera optical frame in base_frame_id: [x, y, z, qx, qy, qz, qw] (as
+    # `ros2 run tf2_ros static_transform_publisher` takes it: translation in metres, then the
+    # rotation quaternion).
+    base_to_camera: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]
+    # Broadcast the pose on /tf: map_frame_id -> base_frame_id (or the camera frame), or
+    # map_frame_id -> odom_frame_id when odom_frame_id is set and the odom -> base transform has
+    # been received on /tf.
+    publish_tf: false
+    # Odometry frame (e.g. odom): with publish_tf, broadcast map -> odom so that odom -> base stays
+    # the odometry's (as AMCL does); empty: map -> base.
+    odom_frame_id: ""
     # Poses kept in the published nav_msgs/Path.
     path_max_length: 1000
     # Assumed keypoint noise (pixels, 1 sigma) that scales the published pose covariance (pycolmap's

@@ -6,12 +6,16 @@ CLI flag's help and the ROS parameter's description. A parameter exists once, he
 from __future__ import annotations
 
 import argparse
+import math
 from dataclasses import MISSING, asdict, dataclass, field, fields
 from pathlib import Path
 
 
-def _f(default, help: str, cli: bool = True, choices=None):
-    return field(default=default, metadata={"help": help, "cli": cli, "choices": choices})
+def _f(default, help: str, cli: bool = True, choices=None, range=None):
+    """A parameter: its default, its help (CLI flag and ROS description), whether the CLI has it,
+    its allowed values, and its closed range ``(lo, hi)`` (checked by :meth:`LocalizerConfig.validate`
+    and declared in the ROS parameter descriptor)."""
+    return field(default=default, metadata={"help": help, "cli": cli, "choices": choices, "range": range})
 
 
 METHODS = ("sift", "torki", "eq4", "sp", "sp_temp", "xfeat", "xfeat_lg")
@@ -26,37 +30,37 @@ class LocalizerConfig:
     features: str = _f("", "Feature family for the embedding variants (sift or xfeat); empty: the "
                        "method's own (sift for the paper's variants).", choices=("", "sift", "xfeat"))
     # --- retrieval and matching
-    retrieval_top_k: int = _f(25, "Number of database images retrieved per frame (paper: 25).")
-    ratio: float = _f(0.8, "Lowe ratio-test threshold.")
-    embedding_dim: int = _f(60, "Dimension of the joint Laplacian embedding (paper: 60).")
+    retrieval_top_k: int = _f(25, "Number of database images retrieved per frame (paper: 25).", range=(1, 1000))
+    ratio: float = _f(0.8, "Lowe ratio-test threshold.", range=(0.0, 1.0))
+    embedding_dim: int = _f(60, "Dimension of the joint Laplacian embedding (paper: 60).", range=(1, 1024))
     context_roi_scale: float = _f(1.0, "Context-descriptor RoI scale factor (side = 24 x scale x "
-                                  "keypoint scale; paper: 1).")
+                                  "keypoint scale; paper: 1).", range=(0.1, 10.0))
     window_length: int = _f(5, "K: previous frames in the sliding window for the temporal term "
-                            "(window holds K+1 frames; paper: up to 20).")
+                            "(window holds K+1 frames; paper: up to 20).", range=(1, 50))
     graph_keypoints: int = _f(1024, "Embedding variants: strongest keypoints per side of each frame-database "
-                              "graph (0: all); sets their time per database image.")
-    sift_max_keypoints: int = _f(4000, "Maximum SIFT keypoints per query frame.")
-    xfeat_max_keypoints: int = _f(4096, "Maximum XFeat keypoints per image.")
-    xfeat_max_size: int = _f(640, "Longer image side fed to XFeat (input resolution).")
-    num_threads: int = _f(1, "Torch CPU threads for learned features (leave a core for tracking).")
+                              "graph (0: all); sets their time per database image.", range=(0, 100000))
+    sift_max_keypoints: int = _f(4000, "Maximum SIFT keypoints per query frame.", range=(16, 100000))
+    xfeat_max_keypoints: int = _f(4096, "Maximum XFeat keypoints per image.", range=(16, 100000))
+    xfeat_max_size: int = _f(640, "Longer image side fed to XFeat (input resolution).", range=(64, 8192))
+    num_threads: int = _f(1, "Torch CPU threads for learned features (leave a core for tracking).", range=(1, 256))
     # --- pose
-    min_inliers: int = _f(12, "Minimum PnP inliers to accept a pose.")
-    ransac_max_error_px: float = _f(8.0, "PnP RANSAC reprojection threshold (pixels).")
+    min_inliers: int = _f(12, "Minimum PnP inliers to accept a pose.", range=(4, 100000))
+    ransac_max_error_px: float = _f(8.0, "PnP RANSAC reprojection threshold (pixels).", range=(0.1, 100.0))
     chance_margin: float = _f(2.0, "Permutation test: accept a pose only if its inlier ratio is at least this many "
                               "times the ratio RANSAC reaches on the same matches randomly re-paired "
-                              "(chance); 0 disables.")
+                              "(chance); 0 disables.", range=(0.0, 100.0))
     # --- egocentric front end
     pruning_enabled: bool = _f(True, "Drop unstable frames (fast head turns, blur) before matching.")
     pruning_model: str = _f("", "Pruning classifier weights (.npz); empty: the shipped default.")
     pruning_threshold: float = _f(0.0, "Drop a frame when P(unstable) >= this; 0: the model's own "
-                                  "threshold (0.5 for the shipped one).")
+                                  "threshold (0.5 for the shipped one).", range=(0.0, 1.0))
     window_max_gap: int = _f(15, "Restart the KLT window after more than this many consecutive "
-                             "pruned frames (0: after any pruned frame).")
+                             "pruned frames (0: after any pruned frame).", range=(0, 10000))
     window_min_link_fraction: float = _f(0.3, "Restart the KLT window when fewer than this fraction "
-                                         "of corners track from the previous accepted frame.")
-    klt_win_size: int = _f(21, "Lucas-Kanade window side (pixels) of the KLT tracks.")
-    klt_max_level: int = _f(3, "Lucas-Kanade pyramid levels above full resolution.")
-    klt_fb_max_error_px: float = _f(1.0, "Forward-backward KLT check: largest round-trip error (pixels).")
+                                         "of corners track from the previous accepted frame.", range=(0.0, 1.0))
+    klt_win_size: int = _f(21, "Lucas-Kanade window side (pixels) of the KLT tracks.", range=(3, 201))
+    klt_max_level: int = _f(3, "Lucas-Kanade pyramid levels above full resolution.", range=(0, 10))
+    klt_fb_max_error_px: float = _f(1.0, "Forward-backward KLT check: largest round-trip error (pixels).", range=(0.01, 100.0))
     klt_normalize_contrast: bool = _f(True, "Track in local-contrast-normalised frames (LK assumes constant "
                                       "brightness, which night frames break).")
     # --- ROS only
@@ -71,18 +75,41 @@ class LocalizerConfig:
                               "ros2 bag play, but no match with best-effort camera drivers.", cli=False)
     map_frame_id: str = _f("map", "frame_id of published poses (the map's frame).", cli=False)
     max_registration_rate: float = _f(10.0, "Upper bound on registrations per second (Hz; 0: no limit).",
-                                       cli=False)
-    camera_fx: float = _f(0.0, "Intrinsics from parameters (used when > 0 instead of CameraInfo).", cli=False)
-    camera_fy: float = _f(0.0, "Focal length y for camera_fx intrinsics (0: same as camera_fx).", cli=False)
+                                       cli=False, range=(0.0, 1000.0))
+    camera_fx: float = _f(0.0, "Intrinsics from parameters (used when > 0 instead of CameraInfo).", cli=False,
+                          range=(0.0, 1e6))
+    camera_fy: float = _f(0.0, "Focal length y for camera_fx intrinsics (0: same as camera_fx).", cli=False,
+                          range=(0.0, 1e6))
     camera_cx: float = _f(0.0, "Principal point x for camera_fx intrinsics, OpenCV pixel convention "
-                          "(0: the image centre).", cli=False)
+                          "(0: the image centre).", cli=False, range=(0.0, 1e6))
     camera_cy: float = _f(0.0, "Principal point y for camera_fx intrinsics, OpenCV pixel convention "
-                          "(0: the image centre).", cli=False)
-    path_max_length: int = _f(1000, "Poses kept in the published nav_msgs/Path.", cli=False)
+                          "(0: the image centre).", cli=False, range=(0.0, 1e6))
+    # --- frames and TF (REP-105)
+    camera_frame_id: str = _f("", "The camera's optical frame (z forward, x right, y down); empty: the image "
+                              "header's frame_id.", cli=False)
+    base_frame_id: str = _f("", "Publish the pose of this frame (e.g. base_link) instead of the camera's, "
+                            "through base_to_camera; empty: the camera optical frame's pose.", cli=False)
+    base_to_camera: tuple = _f((0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0),
+                               "Static transform of the camera optical frame in base_frame_id: [x, y, z, qx, "
+                               "qy, qz, qw] (as `ros2 run tf2_ros static_transform_publisher` takes it: "
+                               "translation in metres, then the rotation quaternion).", cli=False)
+    publish_tf: bool = _f(False, "Broadcast the pose on /tf: map_frame_id -> base_frame_id (or the camera "
+                          "frame), or map_frame_id -> odom_frame_id when odom_frame_id is set and the "
+                          "odom -> base transform has been received on /tf.", cli=False)
+    odom_frame_id: str = _f("", "Odometry frame (e.g. odom): with publish_tf, broadcast map -> odom so that "
+                            "odom -> base stays the odometry's (as AMCL does); empty: map -> base.", cli=False)
+    path_max_length: int = _f(1000, "Poses kept in the published nav_msgs/Path.", cli=False, range=(1, 1000000))
     keypoint_noise_px: float = _f(1.0, "Assumed keypoint noise (pixels, 1 sigma) that scales the published "
-                                  "pose covariance (pycolmap's is for unit noise).", cli=False)
+                                  "pose covariance (pycolmap's is for unit noise).", cli=False, range=(0.01, 100.0))
 
     def validate(self) -> "LocalizerConfig":
+        for f in fields(self):
+            lo_hi = f.metadata.get("range")
+            if lo_hi is not None and not (lo_hi[0] <= getattr(self, f.name) <= lo_hi[1]):
+                raise ValueError(f"{f.name} must be in [{lo_hi[0]}, {lo_hi[1]}], got {getattr(self, f.name)!r}")
+        b = self.base_to_camera
+        if len(b) != 7 or not all(math.isfinite(v) for v in b) or not 0.5 < math.sqrt(sum(v * v for v in b[3:])) < 2:
+            raise ValueError(f"base_to_camera must be [x, y, z, qx, qy, qz, qw] with a unit quaternion, got {list(b)}")
         if self.method not in METHODS:
             raise ValueError(f"unknown method {self.method!r}; choose from {', '.join(METHODS)}")
         if self.features not in ("", "sift", "xfeat"):
@@ -161,6 +188,11 @@ class LocalizerConfig:
 
 def _coerce(f, v):
     t = type(f.default)
+    if t is tuple:
+        if isinstance(v, (str, bytes)) or not hasattr(v, "__len__") or len(v) != len(f.default) or any(
+                isinstance(x, bool) or not isinstance(x, (int, float)) for x in v):
+            raise ValueError(f"parameter {f.name} must be a list of {len(f.default)} numbers")
+        return tuple(float(x) for x in v)
     if t is bool and not isinstance(v, bool):
         raise ValueError(f"parameter {f.name} must be true/false")
     if t is float:

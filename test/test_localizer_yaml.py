@@ -15,7 +15,8 @@ def test_yaml_values_equal_the_dataclass_defaults():
     params = yaml.safe_load(YAML.read_text())["/**"]["ros__parameters"]
     assert set(params) == {f.name for f in fields(LocalizerConfig)}
     for f in fields(LocalizerConfig):
-        assert params[f.name] == f.default and type(params[f.name]) is type(f.default), f.name
+        value = tuple(params[f.name]) if isinstance(f.default, tuple) else params[f.name]   # YAML has no tuple
+        assert value == f.default and type(value) is type(f.default), f.name
     assert LocalizerConfig.from_yaml(YAML) == LocalizerConfig()
 
 

@@ -203,12 +203,20 @@ def verify_files(path, manifest: dict, checksums: bool = True) -> None:
             raise MapError(f"{path}: partial map, manifest lists no {required}")
 
 
+def _stat_key(p: Path) -> tuple:
+    st = p.stat()
+    return (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
+
+
 class LocalizationMap:
     """A map loaded for registration: database images, their features, 3D points, retrieval."""
 
     def __init__(self, path, verify_checksums: bool = True):
         self.path = Path(path)
         self.manifest = read_manifest(self.path)
+        # which files were there when the manifest was read and checked (see _check_same_build)
+        self._stats = {rel: _stat_key(self.path / rel) for rel in self.manifest.get("files", {})
+                       if (self.path / rel).is_file()}
         verify_files(self.path, self.manifest, checksums=verify_checksums)
         try:
             self.cameras: dict[str, CameraPose] = read_cameras_csv(self.path / "cameras.csv")
@@ -235,6 +243,28 @@ class LocalizationMap:
     def db_names(self) -> list[str]:
         return list(self._feature_arrays(self.feature_kinds[0])["names"])
 
+    def _check_same_build(self, rel: str) -> None:
+        """Refuse a file loaded after start-up that is not the one the manifest read at start-up
+        lists (the map was rebuilt or replaced on disk since): its keypoints would be joined to
+        this build's 3D points."""
+        meta = self.manifest.get("files", {}).get(rel)
+        p = self.path / rel
+        if meta is not None and p.is_file() and _stat_key(p) == self._stats.get(rel):
+            return          # the very file that was there (and checked) at start-up
+        if meta is None or not p.is_file() or p.stat().st_size != meta.get("bytes") or _sha256(p) != meta.get("sha256"):
+            raise MapError(f"{self.path}: {rel} is not the file of the map build loaded at start-up (the map "
+                           "changed on disk since); reload the map")
+
+    def preload(self, kinds=None) -> "LocalizationMap":
+        """Load every lazily read file now (features, extras, retrieval of ``kinds``, default all),
+        each checked against the manifest: a map loaded in the background is complete when swapped in."""
+        for kind in (kinds or self.feature_kinds):
+            self._feature_arrays(kind)
+            self._extra_arrays(kind)
+            if (self.path / "retrieval" / f"{kind}.npz").is_file():
+                self.retrieval(kind)
+        return self
+
     def _feature_arrays(self, kind: str) -> dict:
         if kind not in self._features:
             p = self.path / "features" / f"{kind}.npz"
@@ -242,6 +272,7 @@ class LocalizationMap:
                 raise MapError(f"{self.path}: the map has no {kind} features (it has: "
                                f"{', '.join(self.feature_kinds) or 'none'}); rebuild with "
                                f"`egoreg map build --features {kind}`")
+            self._check_same_build(f"features/{kind}.npz")
             with np.load(p) as z:
                 a = {k: z[k] for k in z.files}
             a["names"] = [str(n) for n in a["names"]]
@@ -254,6 +285,7 @@ class LocalizationMap:
         if kind not in self._extras:
             p = self.path / "features" / f"{kind}.extras.npz"
             if p.is_file():
+                self._check_same_build(f"features/{kind}.extras.npz")
                 with np.load(p) as z:
                     self._extras[kind] = {k: z[k].astype(np.float32) for k in z.files}
             else:
@@ -292,6 +324,7 @@ class LocalizationMap:
             p = self.path / "retrieval" / f"{kind}.npz"
             if not p.is_file():
                 raise MapError(f"{self.path}: the map has no retrieval index for {kind} features")
+            self._check_same_build(f"retrieval/{kind}.npz")
             with np.load(p) as z:
                 self._retrieval[kind] = RetrievalIndex.from_arrays({k: z[k] for k in z.files})
         return self._retrieval[kind]

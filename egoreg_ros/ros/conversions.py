@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..pose.covariance import PYCOLMAP_LOSS_SCALE_PX, published_pose_covariance, world_pose
+from ..pose.frames import base_pose, from_xyz_xyzw, to_pose
 
 # Published when pycolmap gave a pose but no covariance: a variance this large means "unknown".
 UNKNOWN_VARIANCE = 1e6
@@ -31,18 +32,45 @@ def pose_covariance_row_major(result, keypoint_noise_px: float,
 
 
 def pose_msg(result, stamp_ns: int, frame_id: str, keypoint_noise_px: float = 1.0,
-             loss_scale_px: float = PYCOLMAP_LOSS_SCALE_PX):
-    """A successful PoseResult (cam_from_world) -> ``geometry_msgs/PoseWithCovarianceStamped``."""
+             loss_scale_px: float = PYCOLMAP_LOSS_SCALE_PX, base_from_camera=None):
+    """A successful PoseResult (cam_from_world) -> ``geometry_msgs/PoseWithCovarianceStamped``: the
+    camera optical frame's pose in ``frame_id``, or with ``base_from_camera`` (4x4, the camera in
+    the base frame) the base frame's (:func:`egoreg_ros.pose.frames.base_pose`)."""
     from geometry_msgs.msg import PoseWithCovarianceStamped
     msg = PoseWithCovarianceStamped()
     msg.header.stamp = time_msg(stamp_ns)
     msg.header.frame_id = frame_id
     center, q = world_pose(result.qvec, result.tvec)
+    cov = np.asarray(pose_covariance_row_major(result, keypoint_noise_px, loss_scale_px)).reshape(6, 6)
+    if base_from_camera is not None:
+        center, q, cov = base_pose(center, q, cov, base_from_camera)
+        if result.covariance is None or not np.all(np.isfinite(result.covariance)):
+            cov = np.diag(np.full(6, UNKNOWN_VARIANCE))
     p, o = msg.pose.pose.position, msg.pose.pose.orientation
     p.x, p.y, p.z = (float(v) for v in center)
     o.w, o.x, o.y, o.z = (float(v) for v in q)
-    msg.pose.covariance = pose_covariance_row_major(result, keypoint_noise_px, loss_scale_px)
+    msg.pose.covariance = [float(v) for v in cov.reshape(-1)]
     return msg
+
+
+def transform_stamped(parent: str, child: str, stamp, T):
+    """A 4x4 ``parent_from_child`` -> ``geometry_msgs/TransformStamped`` (``stamp``: a Time message)."""
+    from geometry_msgs.msg import TransformStamped
+    msg = TransformStamped()
+    msg.header.stamp = stamp
+    msg.header.frame_id = parent
+    msg.child_frame_id = child
+    t, q = to_pose(T)
+    msg.transform.translation.x, msg.transform.translation.y, msg.transform.translation.z = (float(v) for v in t)
+    r = msg.transform.rotation
+    r.w, r.x, r.y, r.z = (float(v) for v in q)
+    return msg
+
+
+def transform_matrix(transform) -> np.ndarray:
+    """``geometry_msgs/Transform`` -> 4x4 ``parent_from_child``."""
+    t, r = transform.translation, transform.rotation
+    return from_xyz_xyzw([t.x, t.y, t.z, r.x, r.y, r.z, r.w])
 
 
 def pose_stamped(pose_with_cov):

@@ -144,10 +144,12 @@ def ros_param_args(params: dict) -> list[str]:
 
 
 def start_node(domain_id: int, params: dict, *, node_script: str | None = None, env: dict | None = None,
-               params_file: str | None = None) -> RosProcess:
-    """The localizer node (``python -m egoreg_ros.ros.node``, or ``node_script`` that runs node.main)."""
+               params_file: str | None = None, ros_args: list[str] | None = None) -> RosProcess:
+    """The localizer node (``python -m egoreg_ros.ros.node``, or ``node_script`` that runs node.main);
+    ``ros_args``: more --ros-args (``["-r", "__ns:=/rig"]``)."""
     cmd = [sys.executable, str(node_script)] if node_script else [sys.executable, "-m", "egoreg_ros.ros.node"]
     cmd += ["--ros-args"] + (["--params-file", params_file] if params_file else []) + ros_param_args(params)
+    cmd += list(ros_args or [])
     return RosProcess(cmd, ros_env(domain_id, **(env or {})), "node")
 
 
@@ -201,6 +203,7 @@ class PoseCollector:
         self.diagnostics: list[ReceivedDiagnostics] = []
         self.path_lengths: list[int] = []
         self.pose_topic = f"/{node_name}/pose"
+        self.node_basename = node_name.rsplit("/", 1)[-1]
         reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -242,7 +245,7 @@ class PoseCollector:
     def _on_diag(self, msg):
         with self.lock:
             for s in msg.status:
-                if s.name.startswith(NODE_NAME):
+                if s.name.startswith(self.node_basename):
                     level = s.level[0] if isinstance(s.level, (bytes, bytearray)) else int(s.level)
                     self.diagnostics.append(ReceivedDiagnostics(level, s.message,
                                                                 {kv.key: kv.value for kv in s.values}))

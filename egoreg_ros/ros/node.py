@@ -45,6 +45,7 @@ from ..config import LocalizerConfig
 from ..io.camera_info import CameraInfoError
 from ..io.image_codec import ImageDecodeError, gray_from_compressed_msg, gray_from_image_msg
 from ..io.intake import WAITING, FrameIntake
+from ..pose.frames import from_xyz_xyzw
 from .conversions import diagnostic_array, pose_msg, pose_stamped
 from .status import LocalizerStatus
 from .worker import Frame, Outcome, RegistrationWorker
@@ -59,8 +60,13 @@ class StartupError(Exception):
 
 
 def default_localizer_factory(config: LocalizerConfig):
+    """The Localizer with its map read completely (no file is read lazily afterwards, so a map
+    loaded in the background is whole when it is swapped in)."""
     from ..localizer import Localizer
-    return Localizer(config)
+    from ..map.format import LocalizationMap
+    if not config.map_path:
+        return Localizer(config)          # raises the "no map given" error
+    return Localizer(config, LocalizationMap(config.map_path).preload([config.feature_kind]))
 
 
 def default_frontend_factory(config: LocalizerConfig):
@@ -73,6 +79,36 @@ def _startup_errors() -> tuple:
     from ..io.files import InputError
     from ..map.format import MapError
     return (StartupError, InputError, CamerasFileError, FileNotFoundError, ValueError, MapError)
+
+
+# How a parameter change takes effect (every other parameter is read when it is used).
+READ_ONLY = frozenset({"image_topic", "camera_info_topic", "compressed", "image_reliable", "num_threads",
+                       "path_max_length"})          # fixed at start-up: a change could not take effect
+FRONTEND_PARAMETERS = frozenset({"pruning_enabled", "pruning_model", "pruning_threshold", "window_length",
+                                 "window_max_gap", "window_min_link_fraction", "klt_win_size", "klt_max_level",
+                                 "klt_fb_max_error_px", "klt_normalize_contrast"})   # a new front end
+NODE_PARAMETERS = frozenset({"map_frame_id", "max_registration_rate", "camera_fx", "camera_fy", "camera_cx",
+                             "camera_cy", "keypoint_noise_px", "camera_frame_id", "base_frame_id",
+                             "base_to_camera", "publish_tf", "odom_frame_id"})
+# the rest (map_path, method, matching, pose) builds a new Localizer, in the background
+LOCALIZER_PARAMETERS = frozenset(f.name for f in fields(LocalizerConfig)) - READ_ONLY - NODE_PARAMETERS \
+    - (FRONTEND_PARAMETERS - {"window_length"})
+
+
+def _descriptor(f, read_only: bool) -> ParameterDescriptor:
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange
+    desc = ParameterDescriptor(description=f.metadata["help"], dynamic_typing=True, read_only=read_only)
+    lo_hi = f.metadata.get("range")
+    if lo_hi is not None and isinstance(f.default, bool) is False:
+        if isinstance(f.default, int):
+            desc.integer_range = [IntegerRange(from_value=int(lo_hi[0]), to_value=int(lo_hi[1]), step=0)]
+        elif isinstance(f.default, float):
+            desc.floating_point_range = [FloatingPointRange(from_value=float(lo_hi[0]), to_value=float(lo_hi[1]),
+                                                            step=0.0)]
+    choices = f.metadata.get("choices")
+    if choices:
+        desc.additional_constraints = "one of: " + ", ".join(repr(c) for c in choices)
+    return desc
 
 
 class LocalizerNode(Node):
@@ -95,26 +131,90 @@ class LocalizerNode(Node):
         self.intake = FrameIntake.from_config(cfg, warn=self._warn_distortion)
         self._path = deque(maxlen=cfg.path_max_length)
         self._path_lock = threading.Lock()
+        self._localizer_factory = localizer_factory or default_localizer_factory
+        self._frontend_factory = frontend_factory or default_frontend_factory
         # the map and the models: may raise (missing map...) before anything is subscribed
-        self.localizer = (localizer_factory or default_localizer_factory)(cfg)
-        self.frontend = (frontend_factory or default_frontend_factory)(cfg)
+        self.localizer = self._localizer_factory(cfg)
+        self.frontend = self._frontend_factory(cfg)
+        self._epoch = 0                    # +1 on a map swap and on ~/reset: older results are dropped
+        self._inflight_epoch = 0           # the epoch the worker's current registration started in
+        self._map_lock = threading.Lock()  # the background map load's state
+        self._map_loading: LocalizerConfig | None = None
+        self._map_pending: LocalizerConfig | None = None
+        self._map_thread: threading.Thread | None = None
+        self.map_generation = 1
+        self.map_status = "loaded"
+        self._odom_from_base = None        # latest odom -> base transform from /tf (4x4)
         self._create_publishers()
         self.worker = RegistrationWorker(self._localize, self._on_registration_result,
                                          cfg.max_registration_rate).start()
         self._create_subscriptions()
+        self._create_services()
+        self.add_on_set_parameters_callback(self._check_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
         self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
         self._log_startup()
+        self._warn_unknown_parameters()
 
     # ------------------------------------------------------------ set-up
     def _declare_config(self) -> LocalizerConfig:
         values = {}
         for f in fields(LocalizerConfig):
-            desc = ParameterDescriptor(description=f.metadata["help"], dynamic_typing=True)
-            values[f.name] = self.declare_parameter(f.name, f.default, desc).value
+            default = list(f.default) if isinstance(f.default, tuple) else f.default
+            values[f.name] = self.declare_parameter(f.name, default, _descriptor(f, f.name in READ_ONLY)).value
         try:
-            return LocalizerConfig.from_mapping(values)
+            return LocalizerConfig.from_mapping(_plain(values))
         except ValueError as exc:
             raise StartupError(f"bad parameter: {exc}") from None
+
+    def _warn_unknown_parameters(self) -> None:
+        """Parameters given (params file, -p) that the node does not have: rclpy ignores them silently."""
+        import difflib
+        known = {f.name for f in fields(LocalizerConfig)} | {"use_sim_time", "start_type_description_service"}
+        for name in sorted(set(getattr(self, "_parameter_overrides", {})) - known):
+            close = difflib.get_close_matches(name, sorted(known), n=1)
+            self.get_logger().warning(f"ignoring unknown parameter {name!r}" +
+                                      (f" (did you mean {close[0]!r}?)" if close else ""))
+
+    def _check_parameters(self, params):
+        """On-set callback: reject a change that would give an invalid configuration, with the reason."""
+        from rcl_interfaces.msg import SetParametersResult
+        values = self.config.to_dict()
+        for p in params:
+            if p.name in values:
+                values[p.name] = p.value
+        try:
+            cand = LocalizerConfig.from_mapping(_plain(values))
+            if cand.map_path != self.config.map_path:
+                from ..map.format import read_manifest
+                if not cand.map_path:
+                    raise ValueError("map_path cannot be emptied while the node runs")
+                read_manifest(cand.map_path)       # a missing or foreign folder is refused now
+        except Exception as exc:   # ValueError from the config, MapError from the manifest
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, params) -> None:
+        """Post-set callback (executor thread): make accepted changes take effect."""
+        names = {p.name for p in params}
+        values = self.config.to_dict()
+        values.update({p.name: p.value for p in params if p.name in values})
+        cfg = LocalizerConfig.from_mapping(_plain(values))
+        old, self.config = self.config, cfg
+        if names & {"camera_fx", "camera_fy", "camera_cx", "camera_cy"}:
+            intrinsics = self.intake.intrinsics
+            self.intake = FrameIntake.from_config(cfg, warn=self._warn_distortion)
+            if intrinsics is not None:
+                self.intake.camera_info(intrinsics)
+        if "max_registration_rate" in names:
+            self.worker.set_rate(cfg.max_registration_rate)
+        if names & FRONTEND_PARAMETERS:
+            self.frontend = self._frontend_factory(cfg)
+        if names & LOCALIZER_PARAMETERS:
+            why = "map_path changed" if cfg.map_path != old.map_path else \
+                "parameters changed: " + ", ".join(sorted(names & LOCALIZER_PARAMETERS))
+            self.load_map(cfg, why)
+        self.get_logger().info("parameters set: " + ", ".join(f"{p.name}={p.value!r}" for p in params))
 
     def _create_publishers(self) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
@@ -142,6 +242,21 @@ class LocalizerNode(Node):
         self.image_topic = self.resolve_topic_name(topic)
         self.camera_info_topic = self.resolve_topic_name(cfg.camera_info_topic)
         self.create_subscription(CameraInfo, cfg.camera_info_topic, self._on_camera_info, qos_profile_sensor_data)
+
+    def _create_services(self) -> None:
+        from std_srvs.srv import Trigger
+        self.create_service(Trigger, "~/reload_map", self._on_reload_map)
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        self._tf_pub = None
+        if self.config.publish_tf or self.config.odom_frame_id:
+            try:
+                from tf2_msgs.msg import TFMessage
+            except ImportError:
+                self.get_logger().warning("publish_tf/odom_frame_id: tf2_msgs is not installed, nothing is "
+                                          "published on /tf (install ros-jazzy-tf2-msgs)")
+                return
+            self._tf_pub = self.create_publisher(TFMessage, "/tf", QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+            self.create_subscription(TFMessage, "/tf", self._on_tf, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
 
     def _log_startup(self) -> None:
         cfg = self.config
@@ -200,19 +315,99 @@ class LocalizerNode(Node):
             self.status.count("rejected")
             self._warn("frontend", f"front end failed on frame {stamp_ns}: {type(exc).__name__}: {exc}")
             return
-        self._offer(Frame(stamp_ns, got.gray, got.camera, window=window, name=str(stamp_ns)))
+        self._offer(Frame(stamp_ns, got.gray, got.camera, window=window, name=str(stamp_ns),
+                          frame_id=msg.header.frame_id))
 
     def _offer(self, frame: Frame) -> None:
         self.worker.offer(frame)
 
+    def _on_tf(self, msg) -> None:
+        cfg = self.config
+        base = cfg.base_frame_id or cfg.camera_frame_id
+        for t in msg.transforms:
+            if cfg.odom_frame_id and t.header.frame_id == cfg.odom_frame_id and t.child_frame_id == base:
+                from .conversions import transform_matrix
+                self._odom_from_base = transform_matrix(t.transform)
+
+    # ------------------------------------------------------------ services and the map
+    def _on_reset(self, request, response):
+        """~/reset: forget the window, the tracking state and the pose (the next frames start afresh)."""
+        self._reset_state()
+        response.success, response.message = True, "window, tracking state and pose forgotten"
+        self.get_logger().info("reset: " + response.message)
+        return response
+
+    def _reset_state(self) -> None:
+        self._epoch += 1                   # a registration in flight is dropped
+        self.worker.discard()
+        if hasattr(self.frontend, "reset"):
+            self.frontend.reset()
+        with self._path_lock:
+            self._path.clear()
+
+    def _on_reload_map(self, request, response):
+        """~/reload_map: load map_path again, in the background; the current map serves until then."""
+        from ..map.format import MapError, read_manifest
+        try:
+            read_manifest(self.config.map_path)
+        except MapError as exc:
+            response.success, response.message = False, f"not reloading: {exc}"
+            return response
+        self.load_map(self.config, "~/reload_map")
+        response.success, response.message = True, f"loading {self.config.map_path} in the background"
+        return response
+
+    def load_map(self, cfg: LocalizerConfig, why: str) -> None:
+        """Build a Localizer for ``cfg`` in a background thread and swap it in when complete; a load
+        requested while one runs follows it (the latest request wins); a failed load keeps the map."""
+        with self._map_lock:
+            if self._map_thread is not None and self._map_thread.is_alive():
+                self._map_pending = cfg
+                return
+            self._map_loading = cfg
+            self.map_status = f"loading {cfg.map_path}"
+            self._map_thread = threading.Thread(target=self._load_map, args=(cfg, why),
+                                                name="egoreg-map-load", daemon=True)
+            self._map_thread.start()
+
+    def _load_map(self, cfg: LocalizerConfig, why: str) -> None:
+        while True:
+            self.get_logger().info(f"loading map {cfg.map_path} in the background ({why})")
+            try:
+                new = self._localizer_factory(cfg)
+            except Exception as exc:
+                self.get_logger().error(f"map {cfg.map_path} not loaded, keeping the current one: "
+                                        f"{type(exc).__name__}: {exc}")
+                status = f"load failed: {exc}"
+            else:
+                with self._map_lock:
+                    self.localizer = new
+                    self._epoch += 1
+                    self.map_generation += 1
+                status = "loaded"
+                self.get_logger().info(f"map {cfg.map_path} loaded (generation {self.map_generation}): "
+                                       "registering against it from the next frame")
+            with self._map_lock:
+                self.map_status = status
+                if self._map_pending is None or self._closing:
+                    self._map_loading = None
+                    return
+                cfg, self._map_pending, why = self._map_pending, None, "a later request"
+                self._map_loading = cfg
+                self.map_status = f"loading {cfg.map_path}"
+
     # ------------------------------------------------------------ worker side
     def _localize(self, frame: Frame):
-        return self.localizer.localize(frame.gray, frame.camera, window=frame.window, name=frame.name)
+        with self._map_lock:
+            localizer, self._inflight_epoch = self.localizer, self._epoch
+        return localizer.localize(frame.gray, frame.camera, window=frame.window, name=frame.name)
 
     def _on_registration_result(self, outcome: Outcome) -> None:
         """One registration attempt finished (worker thread): publish, count, diagnose."""
         if self._closing or not self.context.ok():
             return          # shutting down: the registration that was in flight is abandoned
+        if self._inflight_epoch != self._epoch:
+            return          # registered against a map since swapped out, or before ~/reset: dropped
         try:
             self._handle_result(outcome)
         except Exception:
@@ -224,7 +419,7 @@ class LocalizerNode(Node):
         res = outcome.result
         ok = res is not None and not outcome.error and bool(res.success)
         if ok:
-            self._publish_pose(res, outcome.frame.stamp_ns)
+            self._publish_pose(res, outcome.frame.stamp_ns, outcome.frame.frame_id)
         latency = time.monotonic() - outcome.frame.received
         self.status.record(success=ok, reason=getattr(res, "reason", "") or "", error=outcome.error,
                            inliers=getattr(res, "num_inliers", 0) or 0,
@@ -235,13 +430,32 @@ class LocalizerNode(Node):
                                        f"{outcome.error or getattr(res, 'reason', '')}")
         self._publish_diagnostics()
 
-    def _publish_pose(self, res, stamp_ns: int) -> None:
+    def _publish_pose(self, res, stamp_ns: int, frame_id: str = "") -> None:
         cfg = self.config
-        msg = pose_msg(res, stamp_ns, cfg.map_frame_id, cfg.keypoint_noise_px)
+        base_from_camera = from_xyz_xyzw(cfg.base_to_camera) if cfg.base_frame_id else None
+        msg = pose_msg(res, stamp_ns, cfg.map_frame_id, cfg.keypoint_noise_px, base_from_camera=base_from_camera)
         self.pose_pub.publish(msg)
         with self._path_lock:
             self._path.append(pose_stamped(msg))
             self.path_pub.publish(self._path_msg(msg.header))
+        if self._tf_pub is not None and cfg.publish_tf:
+            self._publish_tf(msg, cfg.base_frame_id or cfg.camera_frame_id or frame_id or "camera")
+
+    def _publish_tf(self, pose, child: str) -> None:
+        """map -> child (the base or camera frame), or map -> odom when odom -> base is known."""
+        from tf2_msgs.msg import TFMessage
+        from ..pose.frames import from_pose, map_from_odom
+        from .conversions import transform_stamped
+        cfg = self.config
+        p, o = pose.pose.pose.position, pose.pose.pose.orientation
+        T = from_pose([p.x, p.y, p.z], [o.w, o.x, o.y, o.z])
+        if cfg.odom_frame_id:
+            if self._odom_from_base is None:
+                self._warn("odom", f"no {cfg.odom_frame_id} -> {child} transform on /tf yet: no map -> "
+                                   f"{cfg.odom_frame_id} published")
+                return
+            T, child = map_from_odom(T, self._odom_from_base), cfg.odom_frame_id
+        self._tf_pub.publish(TFMessage(transforms=[transform_stamped(cfg.map_frame_id, child, pose.header.stamp, T)]))
 
     def _path_msg(self, header):
         from nav_msgs.msg import Path
@@ -255,6 +469,8 @@ class LocalizerNode(Node):
                                     pruned=int(getattr(self.frontend, "pruned", 0)),
                                     dropped=self.worker.stats.dropped,
                                     waiting_topic=self.camera_info_topic, image_topic=self.image_topic)
+        report.values += [("map_path", self.config.map_path), ("map_generation", str(self.map_generation)),
+                          ("map_status", self.map_status)]
         self.diag_pub.publish(diagnostic_array(report, self.get_clock().now().to_msg(),
                                                f"{self.get_name()}: registration", self.image_topic))
 
@@ -267,6 +483,12 @@ class LocalizerNode(Node):
         if not self.worker.stop(timeout=30.0):
             self.get_logger().error("registration worker did not stop within 30 s")
         self.destroy_node()
+
+
+def _plain(values: dict) -> dict:
+    """Parameter values as LocalizerConfig reads them (rclpy gives arrays as array.array / lists)."""
+    return {k: (tuple(v) if not isinstance(v, (str, bytes, bool, int, float)) and hasattr(v, "__len__") else v)
+            for k, v in values.items()}
 
 
 def localizer_node_class():

@@ -27,6 +27,7 @@ class Frame:
     camera: Any                   # CameraPose (intrinsics)
     window: Any = None            # front-end window snapshot (immutable) or None
     name: str = ""
+    frame_id: str = ""            # the image header's frame_id (the camera optical frame)
     received: float = field(default_factory=time.monotonic)   # monotonic time it was offered
 
 
@@ -85,6 +86,21 @@ class RegistrationWorker:
             self._slot = frame
             self._cond.notify()
         return not replaced
+
+    def set_rate(self, max_rate_hz: float) -> None:
+        """Change the rate limit (takes effect from the next registration)."""
+        with self._cond:
+            self._min_period = 1.0 / max_rate_hz if max_rate_hz and max_rate_hz > 0 else 0.0
+            self._cond.notify()
+
+    def discard(self) -> bool:
+        """Drop the frame waiting in the mailbox (counted as dropped); True if there was one."""
+        with self._cond:
+            if self._slot is None:
+                return False
+            self._slot = None
+            self.stats.dropped += 1
+            return True
 
     def stop(self, timeout: float = 10.0) -> bool:
         """Stop taking frames, let a running registration finish, join; True if the thread ended."""
