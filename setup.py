@@ -14,12 +14,11 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(exclude=["test", "test.*"]),
-    package_data={PACKAGE: ["data/*.npz", "data/*.txt"]},
+    package_data={PACKAGE: ["data/*.npz", "data/*.txt", "data/*.xml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
-        ("share/" + PACKAGE + "/config", glob("config/*.yaml") + glob("config/*.npz") + glob("config/*.md")
-         + glob("config/*.xml")),
+        ("share/" + PACKAGE + "/config", glob("config/*.yaml") + glob("config/*.npz") + glob("config/*.md")),
         ("share/" + PACKAGE + "/launch", glob("launch/*.launch.py")),
     ],
     python_requires=">=3.10",

@@ -111,3 +111,55 @@ def test_reset_and_reload_map_services(rig_node):
     assert res.successful, res.reason
     assert collector.wait_for(lambda c: c.diagnostics[-1].values.get("map_generation") == "3", 30), node.log()
     assert "Traceback" not in node.log()
+
+
+def test_python_logging_reaches_rosout():
+    """The package's Python logs go through the node's logger, so /rosout carries them."""
+    import logging
+    import os
+    import threading
+
+    import rclpy
+    from rcl_interfaces.msg import Log
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    from egoreg_ros.ros.node import LocalizerNode
+    from fake_localizer_node import FakeFrontEnd, FakeLocalizer
+
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=H.allocate_domain_id())
+    got, lock = [], threading.Lock()
+    node = LocalizerNode(localizer_factory=FakeLocalizer, frontend_factory=FakeFrontEnd, context=ctx)
+    listener = rclpy.create_node("rosout_listener", context=ctx)
+    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+    def on_log(m):
+        with lock:
+            got.append((m.name, m.level, m.msg))
+
+    listener.create_subscription(Log, "/rosout", on_log, qos)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    ex.add_node(listener)
+    try:
+        deadline = time.monotonic() + 5
+        while listener.count_publishers("/rosout") == 0 and time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.05)
+        logging.getLogger("egoreg_ros.localizer").warning("a library warning %d", 42)
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
+            ex.spin_once(timeout_sec=0.05)
+            with lock:
+                hits = [g for g in got if "a library warning 42" in g[2]]
+            if hits:
+                break
+        assert hits, got
+        name, level, msg = hits[0]
+        assert name == "egoreg_localizer" and level == Log.WARN and msg.startswith("[egoreg_ros.localizer]")
+    finally:
+        node.close()
+        listener.destroy_node()
+        ctx.try_shutdown()
+    assert logging.getLogger("egoreg_ros").propagate       # the CLI's console logging is back

@@ -29,6 +29,10 @@ def register(sub) -> None:
                    help="node parameters from a ROS 2 params file (repeatable, before --param), "
                         "e.g. config/localizer_realtime.yaml")
     p.add_argument("--node-script", default=None, help="run this script instead of `python -m egoreg_ros.ros.node`")
+    p.add_argument("--player-qos", choices=["reliable", "best_effort"], default="reliable",
+                   help="the bag player's reliability (reliable as ros2 bag play; best_effort as camera drivers)")
+    p.add_argument("--no-fastdds-profile", action="store_true",
+                   help="node and player without the shipped Fast DDS profile (the middleware's defaults)")
     p.add_argument("--json", dest="json_out", default=None, help="also write the figures to this JSON file")
     p.set_defaults(func=run)
 
@@ -86,18 +90,33 @@ def run(args) -> int:
     for path in args.params_file:
         params.update(_params_file(path))
     params.update(_parse_params(args.param))
+    env = {"EGOREG_FASTDDS_PROFILE": "off"} if args.no_fastdds_profile else None
     r = run_replay(args.bag, params, allocate_domain_id(), node_script=args.node_script, rate=args.rate,
-                   restamp=True, startup_timeout=300.0, play_timeout=3600.0, settle_s=3.0)
+                   restamp=True, startup_timeout=300.0, play_timeout=3600.0, settle_s=3.0, env=env,
+                   play_qos=args.player_qos, play_env=env)
     if r.node_rc != 0 or r.play_rc != 0:
         print(r.node_log[-4000:])
         print(r.play_log[-2000:])
     figures = {"bag": str(args.bag), "method": args.method, "rate": args.rate, "params": params,
+               "player_qos": args.player_qos, "fastdds_profile": not args.no_fastdds_profile,
                "machine": f"{platform.machine()}, {platform.processor() or 'cpu'}, {_cores()} cores",
-               **summarize(r)}
+               "frames_published": _image_messages(args.bag), **summarize(r)}
     print(json.dumps(figures, indent=2))
+    d = figures.get("node_diagnostics", {})
+    if figures["frames_published"]:
+        got = int(d.get("frames_received", 0))
+        print(f"frames: published {figures['frames_published']}, received {got} "
+              f"({100.0 * got / figures['frames_published']:.1f} %), front end {d.get('frames_front_end', '?')}, "
+              f"registrations {d.get('registrations', '?')}")
     if args.json_out:
         Path(args.json_out).write_text(json.dumps(figures, indent=2) + "\n")
     return 0 if r.node_rc == 0 and r.play_rc == 0 else 1
+
+
+def _image_messages(bag) -> int:
+    """Image messages in the bag (what the player publishes once)."""
+    from ..io.bag import COMPRESSED_TYPE, IMAGE_TYPE, bag_topics
+    return sum(n for t, n in bag_topics(bag).values() if t in (IMAGE_TYPE, COMPRESSED_TYPE))
 
 
 def _cores() -> int:

@@ -55,6 +55,8 @@ def register(sub) -> None:
                     help="longest wait for subscribers, then play anyway (default: 10 s)")
     pl.add_argument("--restamp", action="store_true",
                     help="shift header stamps so that the first message is stamped 'now' (live-looking data)")
+    pl.add_argument("--qos", choices=["reliable", "best_effort"], default="reliable",
+                    help="publisher reliability: reliable (as ros2 bag play, default) or best_effort (as camera drivers)")
     pl.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: the environment's)")
     pl.set_defaults(func=_play)
 
@@ -105,6 +107,8 @@ def _write(args) -> int:
 def _play(args) -> int:
     if args.domain_id is not None:
         os.environ["ROS_DOMAIN_ID"] = str(args.domain_id)
+    from ..ros.dds import use_shipped_profile
+    use_shipped_profile()        # before rclpy loads the middleware: large images through shared memory
     import rclpy
 
     from ..ros.player import play
@@ -112,7 +116,7 @@ def _play(args) -> int:
     try:
         stats = play(args.bag, rate=args.rate, loop=args.loop, topics=args.topics,
                      wait_for_subscribers=args.wait_for_subscribers, wait_timeout_s=args.wait_timeout,
-                     restamp=args.restamp)
+                     restamp=args.restamp, reliability=args.qos)
     except KeyboardInterrupt:
         stats = None
     finally:

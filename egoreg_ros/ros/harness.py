@@ -154,14 +154,16 @@ def start_node(domain_id: int, params: dict, *, node_script: str | None = None, 
 
 
 def start_bag_play(domain_id: int, bag, *, rate: float = 1.0, wait_for_subscribers: int = 1,
-                   wait_timeout: float = 15.0, restamp: bool = False, topics=None) -> RosProcess:
+                   wait_timeout: float = 15.0, restamp: bool = False, topics=None, qos: str = "reliable",
+                   env: dict | None = None) -> RosProcess:
     cmd = [sys.executable, "-m", "egoreg_ros", "bag", "play", str(bag), "--rate", str(rate),
-           "--wait-for-subscribers", str(wait_for_subscribers), "--wait-timeout", str(wait_timeout)]
+           "--wait-for-subscribers", str(wait_for_subscribers), "--wait-timeout", str(wait_timeout),
+           "--qos", qos]
     if restamp:
         cmd.append("--restamp")
     if topics:
         cmd += ["--topics", *topics]
-    return RosProcess(cmd, ros_env(domain_id), "bag-play")
+    return RosProcess(cmd, ros_env(domain_id, **(env or {})), "bag-play")
 
 
 # ----------------------------------------------------------------------- the AR-app stand-in
@@ -294,7 +296,8 @@ class ReplayRun:
 
 def run_replay(bag, params: dict, domain_id: int, *, node_script: str | None = None, env: dict | None = None,
                rate: float = 1.0, restamp: bool = False, startup_timeout: float = 30.0,
-               play_timeout: float = 120.0, settle_s: float = 1.5, stop_signal: int = signal.SIGINT) -> ReplayRun:
+               play_timeout: float = 120.0, settle_s: float = 1.5, stop_signal: int = signal.SIGINT,
+               play_qos: str = "reliable", play_env: dict | None = None) -> ReplayRun:
     """Node + ``egoreg bag play`` in subprocesses, this process collecting like an AR app.
 
     Waits for the node's ~/pose publisher, plays the bag once all played topics have a
@@ -310,7 +313,7 @@ def run_replay(bag, params: dict, domain_id: int, *, node_script: str | None = N
             raise AssertionError("node did not come up\n" + node.log())
         if node.poll() is not None:
             raise AssertionError(f"node exited at start-up with {node.poll()}\n" + node.log())
-        play = start_bag_play(domain_id, bag, rate=rate, restamp=restamp)
+        play = start_bag_play(domain_id, bag, rate=rate, restamp=restamp, qos=play_qos, env=play_env)
         play_rc = play.wait(play_timeout)
         last = [len(collector.poses), time.monotonic()]
 

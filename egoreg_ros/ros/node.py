@@ -53,6 +53,7 @@ from .worker import Frame, Outcome, RegistrationWorker
 NODE_NAME = "egoreg_localizer"
 DIAGNOSTICS_PERIOD_S = 1.0
 WARN_THROTTLE_S = 5.0
+IMAGE_QUEUE_DEPTH = 30          # 1 s of 30 Hz video (docs/BENCHMARKS.md, "frames received")
 
 
 class StartupError(Exception):
@@ -111,6 +112,30 @@ def _descriptor(f, read_only: bool) -> ParameterDescriptor:
     return desc
 
 
+class RosLogHandler(logging.Handler):
+    """Python ``logging`` records of the package -> the node's rclpy logger (console and /rosout)."""
+
+    def __init__(self, ros_logger):
+        super().__init__()
+        self._ros = ros_logger
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            text = f"[{record.name}] {record.getMessage()}"
+            if record.exc_info:
+                text += "\n" + logging.Formatter().formatException(record.exc_info)
+            if record.levelno >= logging.ERROR:
+                self._ros.error(text)
+            elif record.levelno >= logging.WARNING:
+                self._ros.warning(text)
+            elif record.levelno >= logging.INFO:
+                self._ros.info(text)
+            else:
+                self._ros.debug(text)
+        except Exception:       # logging must never take the node down
+            self.handleError(record)
+
+
 class LocalizerNode(Node):
     """Subscribes to images and CameraInfo, publishes the registered camera pose.
 
@@ -124,6 +149,7 @@ class LocalizerNode(Node):
                  frontend_factory: Callable | None = None, node_name: str = NODE_NAME, **kwargs):
         super().__init__(node_name, **kwargs)
         self._closing = False
+        self._log_handler = self._forward_python_logging()
         self.config = self._declare_config()
         cfg = self.config
         self.status = LocalizerStatus()
@@ -216,6 +242,15 @@ class LocalizerNode(Node):
             self.load_map(cfg, why)
         self.get_logger().info("parameters set: " + ", ".join(f"{p.name}={p.value!r}" for p in params))
 
+    def _forward_python_logging(self) -> RosLogHandler:
+        """The package's Python logs (map loading, registration, ...) go through this node's logger."""
+        handler = RosLogHandler(self.get_logger())
+        pkg = logging.getLogger("egoreg_ros")
+        pkg.addHandler(handler)
+        pkg.setLevel(logging.DEBUG if self.get_logger().get_effective_level() <= 10 else logging.INFO)
+        pkg.propagate = False
+        return handler
+
     def _create_publishers(self) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseWithCovarianceStamped
@@ -230,8 +265,11 @@ class LocalizerNode(Node):
     def _create_subscriptions(self) -> None:
         from sensor_msgs.msg import CameraInfo, CompressedImage, Image
         cfg = self.config
-        image_qos = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE) if cfg.image_reliable \
-            else qos_profile_sensor_data
+        # a deep queue: the executor also runs the front end, and a stall (the GIL shared with the
+        # registration thread, a loaded machine) must not overwrite frames that wait (5 deep lost them)
+        reliability = ReliabilityPolicy.RELIABLE if cfg.image_reliable else ReliabilityPolicy.BEST_EFFORT
+        image_qos = QoSProfile(depth=IMAGE_QUEUE_DEPTH, reliability=reliability,
+                               durability=DurabilityPolicy.VOLATILE)
         if cfg.compressed:
             topic = cfg.image_topic.rstrip("/") + "/compressed"
             self.create_subscription(CompressedImage, topic,
@@ -482,6 +520,9 @@ class LocalizerNode(Node):
             self.get_logger().info("stopping: waiting for the registration in flight (its result is dropped)")
         if not self.worker.stop(timeout=30.0):
             self.get_logger().error("registration worker did not stop within 30 s")
+        pkg = logging.getLogger("egoreg_ros")
+        pkg.removeHandler(self._log_handler)
+        pkg.propagate = True
         self.destroy_node()
 
 
@@ -547,8 +588,12 @@ def main(argv=None, *, localizer_factory: Callable | None = None,
         print(f"{NODE_NAME}: error: unexpected arguments {rest} (ROS parameters go after --ros-args)",
               file=sys.stderr)
         return 2
+    # the package's Python logs go through the node's logger (LocalizerNode._forward_python_logging);
+    # this console handler only serves what is logged before the node exists
     logging.basicConfig(level=logging.INFO, format="[%(levelname)s] [%(name)s]: %(message)s")
     load_native_libraries()
+    from .dds import use_shipped_profile
+    use_shipped_profile()
     rclpy.init(args=argv)
     node = None
     try:

@@ -62,8 +62,9 @@ def shift_stamp(raw: bytes, offset_ns: int) -> bytes:
 
 def play(path, *, rate: float = 1.0, loop: bool = False, topics: list[str] | None = None,
          wait_for_subscribers: int = 0, wait_timeout_s: float = 10.0, restamp: bool = False,
-         node_name: str = "egoreg_bag_player", context=None) -> PlayStats:
-    """Publish the bag at ``path``; rclpy must be initialised (``context``: its Context or None)."""
+         node_name: str = "egoreg_bag_player", context=None, reliability: str = "reliable") -> PlayStats:
+    """Publish the bag at ``path``; rclpy must be initialised (``context``: its Context or None).
+    ``reliability``: "reliable" (as ros2 bag play) or "best_effort" (as many camera drivers)."""
     from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
@@ -81,7 +82,11 @@ def play(path, *, rate: float = 1.0, loop: bool = False, topics: list[str] | Non
                 raise BagError(f"bag {path} has no topic(s) {', '.join(missing)}; its topics: "
                                f"{', '.join(sorted(available)) or 'none'}")
         chosen = [c for c in reader.connections if not topics or c.topic in topics]
-        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+        if reliability not in ("reliable", "best_effort"):
+            raise BagError(f"reliability must be reliable or best_effort, got {reliability!r}")
+        qos = QoSProfile(depth=10, durability=DurabilityPolicy.VOLATILE,
+                         reliability=ReliabilityPolicy.RELIABLE if reliability == "reliable"
+                         else ReliabilityPolicy.BEST_EFFORT)
         pubs, stamped = {}, {}
         for c in chosen:
             if c.topic in pubs:
