@@ -49,3 +49,52 @@ def test_real_pipeline_stops_cleanly(sig, day_bag, synthetic_xfeat_map):
         if play is not None:
             play.stop(signal.SIGINT)
             play.close()
+
+
+def test_map_replaced_and_reloaded_during_a_replay_gives_no_mixed_pose(day_bag, synthetic_map, tmp_path):
+    """The served map is replaced on disk by another build mid-replay and ~/reload_map called: every
+    published pose is still right (the old map was read whole at start-up, the new one is loaded whole
+    in the background and swapped in), and the swap happens."""
+    import shutil
+    import time
+
+    pytest.importorskip("std_srvs")
+    from mapfactory import Scene
+    from std_srvs.srv import Trigger
+
+    served = tmp_path / "map"
+    shutil.copytree(synthetic_map, served)
+    domain = H.allocate_domain_id()
+    collector = H.PoseCollector(domain)
+    node = H.start_node(domain, {"map_path": str(served), "method": "sift", "max_registration_rate": 0.0})
+    play = None
+    try:
+        assert collector.wait_for(lambda c: c.pose_publishers() > 0 or node.poll() is not None, 90), node.log()
+        assert node.poll() is None, node.log()
+        play = H.start_bag_play(domain, day_bag, rate=0.25)
+        assert collector.wait_for(lambda c: len(c.poses) >= 1, 90), node.log()
+        other = Scene(seed=7, n_points=600, n_db=4).write_map(tmp_path / "other")
+        shutil.rmtree(served)
+        shutil.copytree(other, served)                 # another build, in place
+        client = collector.node.create_client(Trigger, f"/{H.NODE_NAME}/reload_map")
+        assert client.wait_for_service(timeout_sec=20)
+        fut = client.call_async(Trigger.Request())
+        assert collector.wait_for(lambda c: fut.done(), 20) and fut.result().success, fut.result()
+        assert collector.wait_for(lambda c: c.diagnostics and c.diagnostics[-1].values.get("map_generation") == "2",
+                                  60), node.log()
+        assert play.wait(120) == 0, play.log()
+        time.sleep(2.0)
+        rc = node.stop()
+        log = node.log()
+        assert rc == 0 and "Traceback" not in log, log
+        with collector.lock:
+            poses, gt = list(collector.poses), dict(collector.ground_truth)
+        err = H.match_ground_truth(poses, gt)
+        assert err["unmatched"] == 0 and len(err["position_m"]) >= 1
+        assert err["position_m"].max() < 0.5, err          # measured worst by day 0.04 m: no mixed-map pose
+    finally:
+        collector.close()
+        node.close()
+        if play is not None:
+            play.stop(signal.SIGINT)
+            play.close()
