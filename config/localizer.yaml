@@ -2,8 +2,9 @@
 #   ros2 run egoreg_ros localizer --ros-args --params-file config/localizer.yaml
 # Each value is the default of egoreg_ros.config.LocalizerConfig (a test keeps them equal;
 # regenerate with `python -m egoreg_ros.config > config/localizer.yaml`);
-# set map_path to the map folder made by `egoreg map build`.
-egoreg_localizer:
+# set map_path to the map folder made by `egoreg map build`. Keyed /** so that it applies
+# under any node name or namespace (ros2 launch egoreg_ros localizer.launch.py namespace:=rig).
+/**:
   ros__parameters:
     # Localization map folder (made by `egoreg map build`).
     map_path: ""
@@ -109,12 +110,13 @@ egoreg_localizer:
     # After tracking was lost, a registration within reach of the last pose (max head speed) is
     # accepted alone during this long (seconds).
     lost_recovery_s: 2.0
-    # sensor_msgs/Image topic.
-    image_topic: "/camera/image_raw"
+    # sensor_msgs/Image topic (relative: resolved in the node's namespace, so `__ns:=/rig` reads
+    # /rig/camera/image_raw).
+    image_topic: "camera/image_raw"
     # Subscribe to <image_topic>/compressed (sensor_msgs/CompressedImage) instead of raw images.
     compressed: false
-    # sensor_msgs/CameraInfo topic.
-    camera_info_topic: "/camera/camera_info"
+    # sensor_msgs/CameraInfo topic (relative, as image_topic).
+    camera_info_topic: "camera/camera_info"
     # Subscribe to images with reliable QoS instead of sensor-data (best effort): no loss of large
     # raw images (> 0.5 MB) from reliable publishers such as ros2 bag play, but no match with
     # best-effort camera drivers.
@@ -131,6 +133,22 @@ egoreg_localizer:
     camera_cx: 0.0
     # Principal point y for camera_fx intrinsics, OpenCV pixel convention (0: the image centre).
     camera_cy: 0.0
+    # The camera's optical frame (z forward, x right, y down); empty: the image header's frame_id.
+    camera_frame_id: ""
+    # Publish the pose of this frame (e.g. base_link) instead of the camera's, through
+    # base_to_camera; empty: the camera optical frame's pose.
+    base_frame_id: ""
+    # Static transform of the camera optical frame in base_frame_id: [x, y, z, qx, qy, qz, qw] (as
+    # `ros2 run tf2_ros static_transform_publisher` takes it: translation in metres, then the
+    # rotation quaternion).
+    base_to_camera: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]
+    # Broadcast the pose on /tf: map_frame_id -> base_frame_id (or the camera frame), or
+    # map_frame_id -> odom_frame_id when odom_frame_id is set and the odom -> base transform has
+    # been received on /tf.
+    publish_tf: false
+    # Odometry frame (e.g. odom): with publish_tf, broadcast map -> odom so that odom -> base stays
+    # the odometry's (as AMCL does); empty: map -> base.
+    odom_frame_id: ""
     # Poses kept in the published nav_msgs/Path.
     path_max_length: 1000
     # Assumed keypoint noise (pixels, 1 sigma) that scales the published pose covariance (pycolmap's
