@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import importlib
 
-_BENCHMARKS = ["register", "match", "pruning", "replay", "continuous", "speed", "synth"]
+_BENCHMARKS = ["register", "match", "pruning", "replay", "continuous", "speed", "synth",
+               "xfeat_pairs", "xfeat_speed", "xfeat_retrieval", "xfeat_triangulation", "disk_lg"]
 
 
 def register(sub) -> None:

@@ -1,11 +1,10 @@
-#!/usr/bin/env python3
-"""Private measuring script: XFeat extraction and matching time on an overlapping map pair.
+"""``egoreg bench xfeat-speed``: XFeat extraction and matching time on an overlapping map pair.
 
 Registration matches a query against each retrieved map image, and map building matches
 neighbouring map images for the XFeat triangulation: this times that case (most points
 matchable) per configuration, the fastest of --repeat runs (the machine is shared):
 
-    PYTHONPATH=$PWD python tools/measure_xfeat_speed.py \
+    egoreg bench xfeat-speed \
         --pair /work/shared/data/registration/castle-P30/images/0000.jpg \
                /work/shared/data/registration/castle-P30/images/0002.jpg
 """
@@ -18,11 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from egoreg_ros.features import get_extractor  # noqa: E402
-from egoreg_ros.io.images import read_gray  # noqa: E402
-from egoreg_ros.matchers import DbImage, QueryFrame, get_matcher  # noqa: E402
+from ..features import get_extractor
+from ..io.images import read_gray
+from ..matchers import DbImage, QueryFrame, get_matcher
 
 
 def fastest(fn, repeat):
@@ -34,14 +32,28 @@ def fastest(fn, repeat):
     return best, out
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def add_arguments(ap) -> None:
     ap.add_argument("--pair", nargs=2, type=Path, required=True)
     ap.add_argument("--threads", nargs="+", type=int, default=[1, 2])
     ap.add_argument("--sizes", nargs="+", type=int, default=[640, 1024])
     ap.add_argument("--keypoints", nargs="+", type=int, default=[1024, 2048, 4096])
     ap.add_argument("--repeat", type=int, default=3)
-    args = ap.parse_args(argv)
+
+
+def register(sub) -> None:
+    p = sub.add_parser("xfeat-speed", help=__doc__.split("\n")[0].split(": ", 1)[-1],
+                       description=__doc__.split("\n\n")[0])
+    add_arguments(p)
+    p.set_defaults(func=run)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    add_arguments(ap)
+    return run(ap.parse_args(argv))
+
+
+def run(args) -> int:
     a, b = (read_gray(p) for p in args.pair)
     print("| threads | size | max kp | kp | extract s/image | xfeat (MNN) s | xfeat_lg s | MNN matches | LG matches |")
     print("|---|---|---|---|---|---|---|---|---|")
@@ -63,5 +75,5 @@ def main(argv=None) -> int:
     return 0
 
 
-if __name__ == "__main__":
+if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())

@@ -1,5 +1,4 @@
-#!/usr/bin/env python3
-"""Private measuring script: does a visual vocabulary over XFeat's 64-d descriptors retrieve
+"""``egoreg bench xfeat-retrieval``: does a visual vocabulary over XFeat's 64-d descriptors retrieve
 as well as one over RootSIFT, by day and by night?
 
 Retrieval is a plain bag of words: faiss k-means vocabulary trained on the map images' (day)
@@ -16,7 +15,7 @@ the query's; the true neighbours are ranked by camera-centre distance and the ne
 the top 5 retrieved), and the share of the gt-k true neighbours found in the top 5; chance
 level for comparison.
 
-    PYTHONPATH=$PWD python tools/measure_xfeat_retrieval.py \
+    egoreg bench xfeat-retrieval \
         --scenes /work/shared/data/registration/castle-P30 /work/shared/data/registration/fountain-P11 \
         /work/shared/data/video/kitti-snippet-1 --words 256 1024
 """
@@ -29,11 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from egoreg_ros.io.cameras import read_cameras_csv  # noqa: E402
-from egoreg_ros.features import get_extractor  # noqa: E402
-from egoreg_ros.io.images import read_gray  # noqa: E402
+from ..io.cameras import read_cameras_csv
+from ..features import get_extractor
+from ..io.images import read_gray
 
 
 def build_vocabulary(descs: np.ndarray, k: int, seed: int = 0) -> "faiss.Index":  # noqa: F821
@@ -79,14 +77,28 @@ def ground_truth(cams, map_names, query_names, gt_k):
     return gt
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def add_arguments(ap) -> None:
     ap.add_argument("--scenes", nargs="+", type=Path, required=True)
     ap.add_argument("--words", nargs="+", type=int, default=[256, 1024])
     ap.add_argument("--gt-k", type=int, default=2)
     ap.add_argument("--xfeat-size", type=int, default=640)
     ap.add_argument("--threads", type=int, default=2)
-    args = ap.parse_args(argv)
+
+
+def register(sub) -> None:
+    p = sub.add_parser("xfeat-retrieval", help=__doc__.split("\n")[0].split(": ", 1)[-1],
+                       description=__doc__.split("\n\n")[0])
+    add_arguments(p)
+    p.set_defaults(func=run)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    add_arguments(ap)
+    return run(ap.parse_args(argv))
+
+
+def run(args) -> int:
     extractors = {"sift": get_extractor("sift"),
                   "xfeat": get_extractor("xfeat", max_image_size=args.xfeat_size, num_threads=args.threads)}
     print("| scene | features | words | queries | R@1 | R@5 | gt in top 5 | chance R@5 | s/query (extract) |")
@@ -124,5 +136,5 @@ def main(argv=None) -> int:
     return 0
 
 
-if __name__ == "__main__":
+if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())

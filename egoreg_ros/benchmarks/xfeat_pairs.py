@@ -1,5 +1,4 @@
-#!/usr/bin/env python3
-"""Private measuring script: SIFT vs XFeat (MNN) vs XFeat + LighterGlue on the WxBS pairs.
+"""``egoreg bench xfeat-pairs``: SIFT vs XFeat (MNN) vs XFeat + LighterGlue on the WxBS pairs.
 
 Not the official benchmark (that is ``egoreg bench match``); this exists to measure the
 learned-feature layer and record the figures in docs/BENCHMARKS.md, "Learned features (XFeat)".
@@ -10,7 +9,7 @@ from the matches (USAC_MAGSAC, 1 px) has a mean symmetric point-line distance ov
 correspondences below 10 px. Time per pair = extraction of both images + matching, after one
 warm-up pair (model loading excluded), the fastest of --repeat runs. Peak RSS is the process's, at the end.
 
-    PYTHONPATH=$PWD python tools/measure_xfeat_pairs.py --data /work/shared/data/pairs \
+    egoreg bench xfeat-pairs --data /work/shared/data/pairs \
         --threads 1 2 --sizes 640 1024
 """
 from __future__ import annotations
@@ -23,12 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from egoreg_ros.features import get_extractor  # noqa: E402
-from egoreg_ros.io.images import read_gray  # noqa: E402
-from egoreg_ros.matchers import DbImage, QueryFrame, get_matcher  # noqa: E402
-from egoreg_ros.eval.pairs import fundamental_8point, score_matches  # noqa: E402
+from ..features import get_extractor
+from ..io.images import read_gray
+from ..matchers import DbImage, QueryFrame, get_matcher
+from ..eval.pairs import fundamental_8point, score_matches
 
 
 def score_pair(corrs: np.ndarray, m1: np.ndarray, m2: np.ndarray) -> dict:
@@ -47,7 +45,7 @@ def load_pairs(root: Path) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray
     return pairs
 
 
-def run(method: str, threads: int, size: int, pairs, repeat: int = 1) -> list[dict]:
+def run_method(method: str, threads: int, size: int, pairs, repeat: int = 1) -> list[dict]:
     if method == "sift":
         ex, mt = get_extractor("sift"), get_matcher("sift")
     else:
@@ -79,14 +77,28 @@ def run(method: str, threads: int, size: int, pairs, repeat: int = 1) -> list[di
     return rows
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def add_arguments(ap) -> None:
     ap.add_argument("--data", type=Path, required=True, help="the pairs/ folder (WxBS layout)")
     ap.add_argument("--methods", nargs="+", default=["sift", "xfeat", "xfeat_0.82", "xfeat_lg"])
     ap.add_argument("--threads", nargs="+", type=int, default=[2])
     ap.add_argument("--sizes", nargs="+", type=int, default=[640])
     ap.add_argument("--repeat", type=int, default=1, help="time each pair this often, keep the fastest")
-    args = ap.parse_args(argv)
+
+
+def register(sub) -> None:
+    p = sub.add_parser("xfeat-pairs", help=__doc__.split("\n")[0].split(": ", 1)[-1],
+                       description=__doc__.split("\n\n")[0])
+    add_arguments(p)
+    p.set_defaults(func=run)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    add_arguments(ap)
+    return run(ap.parse_args(argv))
+
+
+def run(args) -> int:
     pairs = load_pairs(args.data)
     wglbs = [p[0] for p in pairs if p[0].startswith("WGLBS") and p[0] != "WGLBS_alupka"]
     print("| method | threads | size | pair | kp | matches | inliers | ratio | F ok | F err px | extract s | match s |")
@@ -97,7 +109,7 @@ def main(argv=None) -> int:
             for size in args.sizes:
                 if method == "sift" and (threads, size) != (args.threads[0], args.sizes[0]):
                     continue  # SIFT ignores both (OpenCV, its own 1600 px cap)
-                rows = run(method, threads, size, pairs, args.repeat)
+                rows = run_method(method, threads, size, pairs, args.repeat)
                 th, sz = ("-", "1600") if method == "sift" else (threads, size)
                 for r in rows:
                     print(f"| {method} | {th} | {sz} | {r['pair']} | {r['kp']:.0f} | {r['matches']} | "
@@ -120,5 +132,5 @@ def main(argv=None) -> int:
     return 0
 
 
-if __name__ == "__main__":
+if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())

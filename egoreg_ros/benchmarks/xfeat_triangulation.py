@@ -1,5 +1,4 @@
-#!/usr/bin/env python3
-"""Private measuring script: ``map.triangulation.triangulate_features`` on a real scene.
+"""``egoreg bench xfeat-triangulation``: ``map.triangulation.triangulate_features`` on a real scene.
 
 The map images (every second image) keep their ground-truth cameras as the "reconstruction
 with known poses"; their XFeat keypoints are matched between neighbouring map images (each
@@ -11,7 +10,7 @@ ground truth: camera centres) and registered by PnP (pycolmap LO-RANSAC + refine
 12 px, >= 12 inliers): registered count and median position / rotation error against the
 ground truth.
 
-    PYTHONPATH=$PWD python tools/measure_xfeat_triangulation.py \
+    egoreg bench xfeat-triangulation \
         --scene /work/shared/data/registration/castle-P30 --method xfeat_lg --threads 2
 """
 from __future__ import annotations
@@ -23,14 +22,13 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from egoreg_ros.io.cameras import read_cameras_csv  # noqa: E402
-from egoreg_ros.geometry import rotation_angle_deg, quat_to_rotmat  # noqa: E402
-from egoreg_ros.features import get_extractor  # noqa: E402
-from egoreg_ros.io.images import read_gray  # noqa: E402
-from egoreg_ros.map.triangulation import triangulate_features  # noqa: E402
-from egoreg_ros.matchers import DbImage, QueryFrame, get_matcher  # noqa: E402
+from ..io.cameras import read_cameras_csv
+from ..geometry import rotation_angle_deg, quat_to_rotmat
+from ..features import get_extractor
+from ..io.images import read_gray
+from ..map.triangulation import triangulate_features
+from ..matchers import DbImage, QueryFrame, get_matcher
 
 
 def nearest(cams, name, candidates, k, max_angle=60.0):
@@ -52,16 +50,30 @@ def reconstruction_from_cameras(cams, names):
     return rec
 
 
-def main(argv=None) -> int:
-    import pycolmap
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def add_arguments(ap) -> None:
     ap.add_argument("--scene", type=Path, required=True)
     ap.add_argument("--method", default="xfeat_lg", choices=["xfeat", "xfeat_lg"])
     ap.add_argument("--neighbours", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--size", type=int, default=640)
     ap.add_argument("--min-track-length", type=int, default=2)
-    args = ap.parse_args(argv)
+
+
+def register(sub) -> None:
+    p = sub.add_parser("xfeat-triangulation", help=__doc__.split("\n")[0].split(": ", 1)[-1],
+                       description=__doc__.split("\n\n")[0])
+    add_arguments(p)
+    p.set_defaults(func=run)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    add_arguments(ap)
+    return run(ap.parse_args(argv))
+
+
+def run(args) -> int:
+    import pycolmap
     cams = read_cameras_csv(args.scene / "cameras.csv")
     names = sorted(cams)
     map_names, queries = names[0::2], names[1::2]
@@ -119,5 +131,5 @@ def main(argv=None) -> int:
     return 0
 
 
-if __name__ == "__main__":
+if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())
