@@ -282,9 +282,5 @@ def params_yaml() -> str:
     return "\n".join(out) + "\n"
 
 
-def field_help(name: str) -> str:
-    return next(f.metadata["help"] for f in fields(LocalizerConfig) if f.name == name)
-
-
 if __name__ == "__main__":  # pragma: no cover
     print(params_yaml(), end="")

@@ -35,12 +35,6 @@ class Features:
     def __len__(self) -> int:
         return int(self.keypoints.shape[0])
 
-    def subset(self, idx) -> "Features":
-        idx = np.asarray(idx)
-        return Features(self.keypoints[idx], self.scales[idx], self.orientations[idx],
-                        self.descriptors[idx], self.scores[idx], self.image_size, self.kind,
-                        {k: v[idx] for k, v in self.extras.items()})
-
     @staticmethod
     def empty(kind: str, dim: int, image_size=(0, 0)) -> "Features":
         z = np.zeros((0,), np.float32)

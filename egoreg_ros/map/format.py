@@ -306,9 +306,6 @@ class LocalizationMap:
                                           camera=self.cameras.get(name), extras=extras)
         return self._db_cache[key]
 
-    def num_db_images(self, kind: str = "sift") -> int:
-        return len(self._feature_arrays(kind)["names"])
-
     def xyz(self, point3D_ids: np.ndarray) -> np.ndarray:
         """World coordinates of the given 3D point ids (all must exist)."""
         ids = np.asarray(point3D_ids, np.int64)

@@ -81,10 +81,6 @@ class RetrievalIndex:
         self.db_vectors = db_vectors.tocsr().astype(np.float32)  # (n_db, W), rows L2-normalised
         self._inverted = self.db_vectors.T.tocsr()               # (W, n_db): the inverted file
 
-    @property
-    def num_images(self) -> int:
-        return int(self.db_vectors.shape[0])
-
     @classmethod
     def build(cls, vocabulary: Vocabulary, descriptors_per_image: list[np.ndarray]) -> "RetrievalIndex":
         W = vocabulary.num_words
