@@ -118,6 +118,10 @@ class FramePose:
     prune_reason: str = ""
     track_time_s: float = 0.0   # tracking + pose + gates of this frame (the camera callback's extra cost)
     job: Job | None = None
+    # the covariance's parts (calibration, egoreg bench continuous --calibrate): PnP's for unit
+    # pixel noise, and the seconds since the last accepted registration the drift term grew over
+    covariance_unit: np.ndarray | None = None
+    since_registration_s: float = 0.0
 
     @property
     def has_pose(self) -> bool:
@@ -197,6 +201,8 @@ class ContinuousLocalizer:
                 if ok:
                     out.source = "registered" if (tp.reseeded and kind == "register") else "tracked"
                     out.qvec, out.tvec, out.covariance = tp.qvec, tp.tvec, cov
+                    out.covariance_unit = tp.covariance
+                    out.since_registration_s = max(0.0, float(stamp) - (self._last_registration_stamp or stamp))
                     out.tracked_points = tp.num_inliers
                     with self._lock:
                         self._remember(seq, wp)

@@ -43,6 +43,10 @@ def register(sub) -> None:
     p.add_argument("--fps", type=float, default=0.0, help="frame rate of image folders (default: 30, video: 10)")
     p.add_argument("--json", default=None, help="also write the figures to this JSON file")
     p.add_argument("--config", default=None, help="parameters YAML for every run")
+    p.add_argument("--calibrate", action="store_true",
+                   help="also print the mean position NEES over every published pose for a grid of "
+                        "track_noise_px x track_drift_m (the covariance's two scales; the protocol picks the "
+                        "pair closest to 3 on the calibration scenes, then checks it on others)")
     p.set_defaults(func=run)
 
 
@@ -98,7 +102,7 @@ def run(args) -> int:
     cfgs = {m: LocalizerConfig(**{**base.to_dict(), "method": m, "track": True}) for m in methods}
     kinds = sorted({c.feature_kind for c in cfgs.values()} | {"sift"}, key=lambda k: k != "sift")
     work = Path(args.work)
-    results, table = {}, []
+    results, table, all_parts = {}, [], []
     for scene_arg in args.scene:
         scene = Path(scene_arg)
         streams, photos, cams, map_names, fps = _streams(scene)
@@ -110,19 +114,28 @@ def run(args) -> int:
                 folder = seq / ("images" if cond == "day" else "images_night")
                 for m in methods:
                     loc = Localizer(LocalizerConfig(**{**cfgs[m].to_dict(), "map_path": str(lmap.path)}), map=lmap)
-                    regs, track_s = [], []
+                    regs, track_s, parts = [], [], []
+
+                    def keep(row, o, _track=track_s, _parts=parts, _gt=gt, _scored=scored):
+                        if o is None:
+                            return
+                        _track.append(o.track_time_s)
+                        if o.has_pose and o.covariance_unit is not None and row.name in _gt \
+                                and (_scored is None or row.name in _scored):
+                            d = row.camera.center - _gt[row.name].center
+                            _parts.append((d, np.asarray(o.covariance_unit)[:3, :3], o.since_registration_s))
                     out = work / f"{label.replace('/', '-')}-{cond}-{m}-tracked.csv"
                     t0 = time.perf_counter()
                     with PoseLogWriter(out, overwrite=True) as w:
                         rows = register_frames_tracked(loc, image_folder_frames(folder, rate_hz=fps),
                                                        intrinsics_lookup(gt), writer=w, latency_s=args.latency,
-                                                       on_registration=regs.append,
-                                                       on_row=lambda r, o: o is not None and track_s.append(o.track_time_s))
+                                                       on_registration=regs.append, on_row=keep)
                     s = continuous_stats(rows, gt, scored)
                     s["track_ms_median"] = float(np.median(track_s) * 1e3) if track_s else float("nan")
                     s["track_ms_p95"] = float(np.percentile(track_s, 95) * 1e3) if track_s else float("nan")
                     s.update(_registration_stats(regs, gt, rows))
                     s["wall_s"] = time.perf_counter() - t0
+                    all_parts.extend(parts)
                     key = f"{label} {cond} {m}"
                     results[key] = s
                     table.append((key, s))
@@ -135,6 +148,17 @@ def run(args) -> int:
               f"{s['first_pose_error_m']:.3f} m off; first registration {s['first_registration_error_m']:.3f} m off; "
               f"registration median {s['registration_time_median_s']:.2f} s; verdicts {s['verdicts']}; "
               f"tracking + gates {s['track_ms_median']:.1f} ms median, {s['track_ms_p95']:.1f} ms p95 per frame")
+    if args.calibrate:
+        grid = calibration_grid(all_parts)
+        print(f"\nmean position NEES over {len(all_parts)} published poses (rows: track_noise_px, "
+              "columns: track_drift_m in m/sqrt(s)); 3 is consistent:")
+        drifts = sorted({q for _, q in grid})
+        print("noise \\ drift | " + " | ".join(f"{q:g}" for q in drifts))
+        for n in sorted({n for n, _ in grid}):
+            print(f"{n:g} | " + " | ".join(f"{grid[(n, q)]:.2f}" for q in drifts))
+        best = min(grid, key=lambda k: abs(np.log(grid[k] / 3.0)) if np.isfinite(grid[k]) and grid[k] > 0 else np.inf)
+        print(f"closest to 3: track_noise_px {best[0]:g}, track_drift_m {best[1]:g} (mean NEES {grid[best]:.2f})")
+        results["calibration"] = {f"{n:g},{q:g}": v for (n, q), v in grid.items()}
     if args.json:
         Path(args.json).write_text(json.dumps({"machine": f"{platform.machine()} {platform.processor()}",
                                                "latency": args.latency, "results": results}, indent=2, default=str))
@@ -161,3 +185,24 @@ def _registration_stats(regs, gt, rows) -> dict:
             "false_registrations_5m": int(sum(err(jr) > 5.0 for jr in ok)),
             "false_accepted_5m": int(sum(err(jr) > 5.0 for jr in ok if jr.accepted)),
             "registration_time_median_s": float(np.median(times)) if times else float("nan")}
+
+
+NOISE_GRID = (0.5, 0.75, 1.0, 1.5, 2.0, 3.0)
+DRIFT_GRID = (0.0, 0.01, 0.02, 0.05, 0.1, 0.2)
+
+
+def calibration_grid(parts, noises=NOISE_GRID, drifts=DRIFT_GRID) -> dict:
+    """(noise, drift) -> mean position NEES of ``parts`` = [(error (3,), unit PnP position
+    covariance (3, 3), seconds since the registration)] under ``noise^2 C + drift^2 dt I``."""
+    out = {}
+    for n in noises:
+        for q in drifts:
+            v = []
+            for d, C, dt in parts:
+                S = n * n * C + q * q * dt * np.eye(3)
+                try:
+                    v.append(float(d @ np.linalg.solve(S, d)))
+                except np.linalg.LinAlgError:
+                    pass
+            out[(n, q)] = float(np.mean(v)) if v else float("nan")
+    return out
