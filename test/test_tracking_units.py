@@ -145,3 +145,20 @@ def test_pruning_fallback_keeps_a_frame_when_every_frame_looks_unstable():
 def test_continuous_parameters_are_validated(bad):
     with pytest.raises(ValueError):
         LocalizerConfig(**bad).validate()
+
+
+def test_nees_calibration_grid_finds_the_true_noise_and_drift():
+    """Errors drawn with covariance 1.5^2 C + 0.05^2 dt I: the grid's mean NEES is ~3 there,
+    above 3 for smaller scales, below for larger ones."""
+    from egoreg_ros.benchmarks.continuous import calibration_grid
+    rng = np.random.default_rng(0)
+    parts = []
+    for _ in range(3000):
+        A = rng.normal(size=(3, 3)) * 0.01
+        C = A @ A.T + np.eye(3) * 1e-5
+        dt = rng.uniform(0, 2)
+        S = 1.5 ** 2 * C + 0.05 ** 2 * dt * np.eye(3)
+        parts.append((rng.multivariate_normal(np.zeros(3), S), C, dt))
+    grid = calibration_grid(parts, noises=(1.0, 1.5, 2.0), drifts=(0.02, 0.05, 0.1))
+    assert abs(grid[(1.5, 0.05)] - 3.0) < 0.25
+    assert grid[(1.0, 0.02)] > 3.5 and grid[(2.0, 0.1)] < 2.5
