@@ -1,4 +1,6 @@
-"""Shared fixtures. Tests that need the real data in ../shared/data skip when it is absent."""
+"""Shared fixtures. Tests that need the real data in ../shared/data skip when it is absent, or
+fail when ``EGOREG_REQUIRE_DATA=1`` (``.ci/run`` sets it: CI has the data, so a skip there would
+hide a broken test): every data-needing test goes through :func:`require_data`."""
 from __future__ import annotations
 
 import os
@@ -14,12 +16,25 @@ def shared_data_dir() -> Path:
     return Path(os.environ.get("EGOREG_DATA", REPO.parent / "shared" / "data"))
 
 
+def data_required() -> bool:
+    return os.environ.get("EGOREG_REQUIRE_DATA", "").strip() not in ("", "0")
+
+
+def require_data(path) -> Path:
+    """``path`` (a file or folder of the real data) if it exists; else skip the test, or fail it
+    when EGOREG_REQUIRE_DATA=1."""
+    path = Path(path)
+    if not path.exists():
+        msg = f"real data not found at {path} (set EGOREG_DATA)"
+        if data_required():
+            pytest.fail(f"{msg}, and EGOREG_REQUIRE_DATA=1", pytrace=False)
+        pytest.skip(f"{msg}; skipping data-dependent test")
+    return path
+
+
 @pytest.fixture(scope="session")
 def shared_data() -> Path:
-    d = shared_data_dir()
-    if not d.is_dir():
-        pytest.skip(f"real data not found at {d} (set EGOREG_DATA); skipping data-dependent test")
-    return d
+    return require_data(shared_data_dir())
 
 
 @pytest.fixture(scope="session")

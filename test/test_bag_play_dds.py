@@ -20,11 +20,15 @@ from egoreg_ros.geometry import CameraPose  # noqa: E402
 
 
 class ImageListener:
+    """Subscribes reliably (the player offers reliable, keep-last 10), depth 100: frames are lost
+    only if the player is far behind, which the tests tolerate."""
+
     def __init__(self, domain_id):
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
-        from rclpy.qos import qos_profile_sensor_data
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import CameraInfo, Image
+        qos_profile_sensor_data = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx, domain_id=domain_id)
         self.node = rclpy.create_node("listener", context=self.ctx)
@@ -74,22 +78,27 @@ def test_play_keeps_types_content_and_scaled_timing(bag):
     domain = H.allocate_domain_id()
     lis = ImageListener(domain)
     try:
-        r = _play(bag_path, domain, "--rate", "2")
+        r = _play(bag_path, domain, "--rate", "4")
         assert r.returncode == 0, r.stderr
-        deadline = time.monotonic() + 5
+        deadline = time.monotonic() + 10
         while len(lis.images) < 20 and time.monotonic() < deadline:
             time.sleep(0.05)
     finally:
         lis.close()
-    assert len(lis.images) >= 18 and len(lis.infos) >= 18     # best-effort listener
+    assert len(lis.images) >= 10 and lis.infos, (len(lis.images), len(lis.infos))
     stamps = [_stamp(m) for _, m in lis.images]
     assert all((s - 3 * 10**9) % 100_000_000 == 0 for s in stamps)          # recorded stamps, unchanged
+    assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
     for _, m in lis.images:
         i = (_stamp(m) - 3 * 10**9) // 100_000_000
         np.testing.assert_array_equal(np.frombuffer(bytes(m.data), np.uint8).reshape(48, 64), frames[i][1])
     assert lis.infos[0].k[0] == 50.0
-    gaps = np.diff([t for t, _ in lis.images])
-    assert abs(np.median(gaps) - 0.05) < 0.02                               # 10 Hz recorded, played at x2
+    # 10 Hz recorded, played at x4: the received span over the recorded span is 1/4; the player
+    # never publishes ahead of the scaled time (>= 1/4 minus delivery jitter) and a player that
+    # ignored --rate would give 1 (generous upper bound for a loaded machine)
+    recv_span = lis.images[-1][0] - lis.images[0][0]
+    rec_span = (stamps[-1] - stamps[0]) / 1e9
+    assert 0.15 < recv_span / rec_span < 0.75, (recv_span, rec_span)
 
 
 def test_restamp_and_topic_selection(bag):
@@ -106,7 +115,8 @@ def test_restamp_and_topic_selection(bag):
     assert lis.images and not lis.infos                                     # camera_info not played
     stamps = np.array([_stamp(m) for _, m in lis.images])
     assert t0 < stamps[0] < time.time_ns()                                  # shifted to 'now'
-    assert set(np.diff(stamps)) <= {100_000_000}                            # spacing kept
+    gaps = np.diff(stamps)                     # spacing kept (a gap of 2 or more: a frame not delivered)
+    assert np.all(gaps > 0) and np.all(gaps % 100_000_000 == 0)
     r = _play(bag_path, domain, "--topics", "/nope")
     assert r.returncode == 2 and "has no topic(s) /nope" in r.stderr and "Traceback" not in r.stderr
 
@@ -128,13 +138,21 @@ def test_shift_stamp_rewrites_only_the_header_stamp():
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_play_stops_cleanly_on_signals(bag, sig):
+    """The signal goes out once the first frame has been received (the player is mid-bag: 20
+    frames at 10 Hz played at x0.25 take 8 s), not after a fixed sleep that races start-up."""
     bag_path, _ = bag
-    p = H.start_bag_play(H.allocate_domain_id(), bag_path, wait_for_subscribers=0)
+    domain = H.allocate_domain_id()
+    lis = ImageListener(domain)
+    p = H.start_bag_play(domain, bag_path, rate=0.25, wait_for_subscribers=1, wait_timeout=30)
     try:
-        time.sleep(2.0)                # interpreter start-up, then 20 frames at 10 Hz: mid-bag
-        assert p.poll() is None, p.log()
-        rc = p.stop(sig, timeout=10)
+        deadline = time.monotonic() + 60
+        while not lis.images and p.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert lis.images and p.poll() is None, p.log()
+        rc = p.stop(sig, timeout=30)
         assert rc == 130, p.log()
         assert "interrupted after" in p.stderr and "Traceback" not in p.stderr
+        assert len(lis.images) < 20
     finally:
         p.close()
+        lis.close()

@@ -97,4 +97,17 @@ def test_eval_cli_prints_the_table_and_plots(tmp_path):
     assert main(["eval", "--gt", str(tmp_path / "gt.csv"), str(tmp_path / "p.csv"), "--plot",
                  str(tmp_path / "c.png"), "--json"]) == 0
     png = (tmp_path / "c.png").read_bytes()
-    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    import cv2
+    img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+    assert img.shape == (480, 1200, 3)                         # 10 x 4 in at 120 dpi, two panels
+    # the run's curve is drawn in matplotlib's first colour (#1f77b4, BGR 180,119,31) in both panels
+    curve = np.all(np.abs(img.astype(int) - [180, 119, 31]) < 40, axis=2)
+    assert curve[:, :600].sum() > 200 and curve[:, 600:].sum() > 200
+
+
+def test_cumulative_curves_count_frames_within_each_threshold():
+    from egoreg_ros.eval.accuracy import Evaluation, cumulative_curves
+    ev = Evaluation(["a", "b", "c", "d"], {"a": (0.1, 1.0), "b": (0.5, 4.0), "c": (3.0, 0.5)})
+    cp, cr = cumulative_curves(ev, [0.0, 0.1, 0.4, 0.5, 10.0], [0.4, 0.5, 1.0, 5.0])
+    assert cp.tolist() == [0, 1, 1, 2, 3] and cr.tolist() == [0, 1, 2, 3]   # d unregistered: never counted

@@ -10,14 +10,17 @@ from egoreg_ros.pose.pnp import estimate_absolute_pose
 
 
 def test_quaternions_match_scipy():
-    rng = np.random.default_rng(1)
     for q_xyzw in Rotation.random(50, random_state=3).as_quat():
         R = Rotation.from_quat(q_xyzw).as_matrix()
         q = np.array([q_xyzw[3], *q_xyzw[:3]])
         assert np.allclose(quat_to_rotmat(q), R, atol=1e-12)
         q2 = rotmat_to_quat(R)
         assert np.allclose(quat_to_rotmat(q2), R, atol=1e-10) and q2[0] >= 0
-    assert rng is not None
+    # a non-unit quaternion is the same rotation; -q is the same rotation (and comes back with qw >= 0)
+    q = np.array([0.3, -0.5, 0.1, 0.8])
+    R = Rotation.from_quat(q[[1, 2, 3, 0]]).as_matrix()
+    assert np.allclose(quat_to_rotmat(3.0 * q), R, atol=1e-12)
+    assert np.allclose(rotmat_to_quat(quat_to_rotmat(-q)), q / np.linalg.norm(q), atol=1e-10)
 
 
 def test_cameras_csv_round_trip_and_errors(tmp_path):

@@ -11,6 +11,7 @@ from egoreg_ros.features.base import Features, l2_normalize
 from egoreg_ros.features.sift import SiftExtractor
 from egoreg_ros.matchers import DbImage, QueryFrame, SequenceRequiredError, get_matcher
 from egoreg_ros.frontend.window import Tracks
+from conftest import require_data
 
 EXTRACTOR = SiftExtractor(max_keypoints=600)
 
@@ -50,10 +51,48 @@ def test_embedding_matchers_recover_correspondences_across_illumination_change(n
     assert len(np.unique(pairs[:, 0])) == len(pairs) == len(np.unique(pairs[:, 1]))
 
 
+def _repeated_tiles(seed, tile=28, reps=40):
+    """A scene with one 28 px patch pasted 40 times over different surroundings: the SIFT
+    descriptors of the copies agree, their context (a 24 sigma RoI of dense SIFT) does not."""
+    rng = np.random.default_rng(seed)
+    img = scene_image(seed)
+    t = scene_image(seed + 100)[100:100 + tile, 100:100 + tile]
+    h, w = img.shape
+    for _ in range(reps):
+        x, y = rng.integers(20, w - tile - 20), rng.integers(20, h - tile - 20)
+        img[y:y + tile, x:x + tile] = t
+    return img
+
+
+def test_context_term_makes_eq4_better_than_torki_on_repeated_structure():
+    """Eq. 4 differs from Torki et al. only by the context affinity R. On a scene with repeated
+    patches, eq4 must beat torki, and eq4 fed the database contexts of other keypoints (rows
+    permuted) must lose that gain: a context term with no effect fails here. Measured over
+    seeds 0-2 (correct matches): eq4 1010, torki 976, eq4 with permuted contexts 946."""
+    totals = {"torki": 0, "eq4": 0, "eq4_permuted": 0}
+    for seed in range(3):
+        a = _repeated_tiles(seed)
+        H = random_homography(seed, (640, 480), 0.04)
+        b = night(cv2.warpPerspective(a, H, (640, 480), borderMode=cv2.BORDER_REFLECT), seed)
+        fa, fb = EXTRACTOR.extract(a), EXTRACTOR.extract(b)
+        for method in ("torki", "eq4"):
+            m = get_matcher(method)
+            db = DbImage("b", fb, np.arange(len(fb)), image=b)
+            pairs = m.match(QueryFrame(a, fa), db)
+            totals[method] += int(correct_matches(fa.keypoints[pairs[:, 0]], fb.keypoints[pairs[:, 1]], H).sum())
+        ctx = db.extras[m.context_key]
+        permuted = DbImage("b", fb, np.arange(len(fb)),
+                           extras={m.context_key: ctx[np.random.default_rng(0).permutation(len(ctx))]})
+        pairs = m.match(QueryFrame(a, fa), permuted)
+        totals["eq4_permuted"] += int(correct_matches(fa.keypoints[pairs[:, 0]], fb.keypoints[pairs[:, 1]], H).sum())
+    assert totals["eq4"] > totals["torki"], totals
+    assert totals["eq4"] >= totals["eq4_permuted"] + 30, totals
+
+
 def test_real_image_pair(shared_data):
     """A real facade warped + darkened. Measured: torki 46% of the oracle at 66% precision,
     eq4 49% / 66%, sp 39% / 77% (sift 55% / 78%): repeated windows make this harder."""
-    img = cv2.imread(str(shared_data / "registration" / "castle-P30" / "images" / "0000.jpg"), cv2.IMREAD_GRAYSCALE)
+    img = cv2.imread(str(require_data(shared_data / "registration" / "castle-P30" / "images" / "0000.jpg")), cv2.IMREAD_GRAYSCALE)
     a = cv2.resize(img, (640, 427), interpolation=cv2.INTER_AREA)
     H = random_homography(3, (640, 427))
     b = night(cv2.warpPerspective(a, H, (640, 427), borderMode=cv2.BORDER_REFLECT), 3)

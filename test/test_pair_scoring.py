@@ -8,6 +8,7 @@ import pytest
 from egoreg_ros.eval import pairs as ps
 from egoreg_ros.geometry import CameraPose, rotmat_to_quat
 from egoreg_ros.io.files import InputError
+from conftest import require_data
 
 
 def _two_cameras():
@@ -100,7 +101,7 @@ def test_load_pair_and_errors(tmp_path):
 
 def test_wxbs_ground_truth_is_self_consistent(shared_data):
     """F_gt from corrs.txt leaves its own points within a few pixels (alupka excepted, see README)."""
-    for d in ps.list_pairs(shared_data / "pairs"):
+    for d in ps.list_pairs(require_data(shared_data / "pairs")):
         pr = ps.load_pair(d)
         F = ps.fundamental_8point(pr.corrs[:, :2], pr.corrs[:, 2:])
         d2, d1 = ps.epipolar_distances(F, pr.corrs[:, :2], pr.corrs[:, 2:])

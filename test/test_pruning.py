@@ -13,6 +13,7 @@ from egoreg_ros.io.files import InputError
 from egoreg_ros.synth.street import procedural_texture
 
 from _synthetic import still_vs_fast_model, synthetic_features
+from conftest import require_data
 
 
 def cell(values: np.ndarray, c: int):
@@ -124,7 +125,7 @@ def _assert_monotonic_blur(img):
 
 
 def test_blur_measure_increases_with_gaussian_blur_real_image(shared_data):
-    img = cv2.imread(str(shared_data / "video" / "kitti-snippet-1" / "images" / "000000.png"), 0)
+    img = cv2.imread(str(require_data(shared_data / "video" / "kitti-snippet-1" / "images" / "000000.png")), 0)
     assert img is not None
     values = _assert_monotonic_blur(img)
     assert values[-1] - values[0] > 0.4
@@ -243,4 +244,13 @@ def test_default_model_is_shipped_and_loads():
     repo_copy = path.parents[2] / "config" / "pruning.npz"
     if repo_copy.is_file():  # in a checkout: the package-data file is config/pruning.npz
         assert repo_copy.read_bytes() == path.read_bytes()
-    assert P.FramePruner().update(np.zeros((48, 64), np.uint8)).keep
+    # the shipped model (trained on synth labels: unstable above 8 px of motion) keeps a sharp frame
+    # moved by 1 px and prunes a 10 px diagonal jump; the first frame of a stream is always kept,
+    # so the decisions scored are the second and third (measured scores 0.0 and 1.0)
+    pruner = P.FramePruner()
+    tex = procedural_texture(300, 400, np.random.default_rng(5))
+    assert pruner.update(tex[:240, :320]).reason == "first frame"
+    still = pruner.update(tex[1:241, 1:321])
+    assert still.keep and still.reason == "stable", still
+    jump = pruner.update(tex[11:251, 11:331])
+    assert not jump.keep and jump.reason.startswith("unstable"), jump

@@ -31,15 +31,14 @@ def test_busy_worker_registers_the_newest_frame_and_counts_drops():
     def localize(frame):
         seen.append(frame.stamp_ns)
         if frame.stamp_ns == 0:
-            gate.wait(5)
+            gate.wait(30)
         return SimpleNamespace(success=True)
 
     w = RegistrationWorker(localize, outcomes.append).start()
     w.offer(_frame(0))
     assert _wait(lambda: seen == [0])
-    t = time.monotonic()
     accepted = [w.offer(_frame(i)) for i in range(1, 6)]       # while frame 0 is being registered
-    assert time.monotonic() - t < 0.05                         # offering never waits for the worker
+    assert not outcomes and w.busy                             # offering never waited for the worker
     assert accepted == [True, False, False, False, False]
     gate.set()
     assert _wait(lambda: len(outcomes) == 2)
@@ -48,18 +47,45 @@ def test_busy_worker_registers_the_newest_frame_and_counts_drops():
     assert w.stop()
 
 
+class FakeClock:
+    """The worker's injectable clock, advanced by the test (binary fractions: exact sums)."""
+
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
 def test_rate_limit_spaces_registration_starts():
-    starts = []
-    w = RegistrationWorker(lambda f: starts.append(time.monotonic()) or SimpleNamespace(success=True),
-                           lambda o: None, max_rate_hz=20.0).start()
-    for i in range(40):                                        # 40 frames at ~200 Hz for 0.2 s
-        w.offer(_frame(i))
-        time.sleep(0.005)
-    assert _wait(lambda: w.stats.attempted + w.stats.dropped == 40)
-    gaps = [b - a for a, b in zip(starts, starts[1:])]
-    assert min(gaps) >= 0.05 - 0.003
-    assert 3 <= len(starts) <= 6 and w.stats.dropped == 40 - len(starts)
-    w.stop()
+    """16 Hz limit, a frame every 1/128 s of the fake clock: registrations start at fake times
+    0, 1/16, 2/16, ... (the frame offered at that moment) and every other frame is dropped; the
+    last frame waits in the mailbox until the clock allows it. No real-time sleep is involved."""
+    clock = FakeClock()
+    starts, names = [], []
+
+    def localize(frame):
+        starts.append(clock())
+        names.append(frame.stamp_ns)
+        return SimpleNamespace(success=True)
+
+    w = RegistrationWorker(localize, lambda o: None, max_rate_hz=16.0, clock=clock).start()
+    try:
+        period, n = 1 / 16, 40
+        for i in range(n):
+            clock.t = i / 128
+            before = w.stats.attempted
+            w.offer(_frame(i))
+            if not starts or clock.t >= starts[-1] + period:     # due: the worker takes this frame
+                assert _wait(lambda: w.stats.attempted == before + 1), i
+        assert names == [0, 8, 16, 24, 32]
+        assert w.stats.attempted + w.stats.dropped == n - 1        # frame 39 waits in the mailbox
+        clock.t = 1.0
+        assert _wait(lambda: w.stats.attempted == 6)
+        assert names[-1] == n - 1 and starts == [0.0, 0.0625, 0.125, 0.1875, 0.25, 1.0]
+        assert w.stats.dropped == n - 6
+    finally:
+        assert w.stop()
 
 
 def test_exceptions_and_failures_are_counted_and_the_worker_survives():
@@ -80,10 +106,10 @@ def test_exceptions_and_failures_are_counted_and_the_worker_survives():
 
 
 def test_stop_lets_the_running_registration_finish_and_joins():
-    done = []
+    done, gate = [], threading.Event()
 
     def slow(frame):
-        time.sleep(0.3)
+        gate.wait(30)
         done.append(frame.stamp_ns)
         return SimpleNamespace(success=True)
 
@@ -91,7 +117,13 @@ def test_stop_lets_the_running_registration_finish_and_joins():
     w.offer(_frame(1))
     assert _wait(lambda: w.busy)
     w.offer(_frame(2))                       # waiting: discarded by stop
-    assert w.stop(timeout=5)
+    stopped = []
+    t = threading.Thread(target=lambda: stopped.append(w.stop(timeout=30)))
+    t.start()
+    assert _wait(lambda: w._stopping)        # stop() has begun while frame 1 is being registered
+    gate.set()                               # ... which then finishes
+    t.join(30)
+    assert stopped == [True]
     assert done == [1] and w.stats.dropped == 1
 
 

@@ -26,6 +26,7 @@ from egoreg_ros.features import get_extractor  # noqa: E402
 from egoreg_ros.features import xfeat as xf  # noqa: E402
 from egoreg_ros.io.images import read_gray  # noqa: E402
 from egoreg_ros.matchers import DbImage, QueryFrame, get_matcher  # noqa: E402
+from conftest import require_data  # noqa: E402
 
 N_KP = 1024
 
@@ -206,7 +207,7 @@ def test_matches_follow_homography_on_texture(extractor, matchers, method, bar):
 
 @pytest.mark.parametrize("method, bar", [("xfeat", 0.5), ("xfeat_lg", 0.75)])
 def test_matches_follow_homography_on_real_image(shared_data, extractor, matchers, method, bar):
-    a = read_gray(shared_data / "registration" / "castle-P30" / "images" / "0000.jpg")
+    a = read_gray(require_data(shared_data / "registration" / "castle-P30" / "images" / "0000.jpg"))
     h, w = a.shape
     H = homography(w, h)
     frac, n = fraction_correct(extractor, matchers[method], a, cv2.warpPerspective(a, H, (w, h)), H)

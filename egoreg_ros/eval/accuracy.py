@@ -97,6 +97,14 @@ def _f(v: float, nd: int) -> str:
     return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{nd}f}"
 
 
+def cumulative_curves(ev: Evaluation, pos_thresholds, rot_thresholds) -> tuple[np.ndarray, np.ndarray]:
+    """Registered frames with position error <= each position threshold, and with orientation
+    error <= each orientation threshold: the curves :func:`plot_cumulative` draws."""
+    p, r = ev._errs()
+    return (np.array([int((p <= x).sum()) for x in pos_thresholds]),
+            np.array([int((r <= x).sum()) for x in rot_thresholds]))
+
+
 def plot_cumulative(evals: dict, path, max_pos_m: float = 10.0, max_rot_deg: float = 20.0) -> None:
     """The paper's figure of rejection thresholds: registered frames with error below a
     threshold, as a function of the threshold (position and orientation), per run."""
@@ -107,9 +115,9 @@ def plot_cumulative(evals: dict, path, max_pos_m: float = 10.0, max_rot_deg: flo
     tp = np.linspace(0, max_pos_m, 400)
     tr = np.linspace(0, max_rot_deg, 400)
     for label, ev in evals.items():
-        p, r = ev._errs()
-        a1.plot(tp, [(p <= x).sum() for x in tp], label=f"{label} ({ev.num_registered}/{ev.total})")
-        a2.plot(tr, [(r <= x).sum() for x in tr], label=label)
+        cp, cr = cumulative_curves(ev, tp, tr)
+        a1.plot(tp, cp, label=f"{label} ({ev.num_registered}/{ev.total})")
+        a2.plot(tr, cr, label=label)
     total = max((ev.total for ev in evals.values()), default=0)
     for a, xl in ((a1, "position threshold (m)"), (a2, "orientation threshold (deg)")):
         a.set_xlabel(xl)
