@@ -44,6 +44,12 @@ def photos(tmp_path):
     return d
 
 
+def _names(tmp_path, *names):
+    p = tmp_path / "names.txt"
+    p.write_text("".join(n + "\n" for n in names))
+    return p
+
+
 def test_every_command_has_help():
     for cmd in (["--help"], ["map", "build", "--help"], ["map", "info", "--help"], ["register", "--help"],
                 ["eval", "--help"], ["bench", "--help"]):
@@ -56,13 +62,21 @@ def test_map_build_bad_inputs(tmp_path, photos):
                        "image folder not found")
     (tmp_path / "empty").mkdir()
     assert_clean_error(egoreg("map", "build", "--images", tmp_path / "empty", "--out", tmp_path / "m"), "no images in")
-    (photos / "01.png").write_bytes(b"\x89PNG not really")
-    assert_clean_error(egoreg("map", "build", "--images", photos, "--out", tmp_path / "m"), "cannot decode image")
+    (photos / "02.png").unlink()
+    (photos / "01.png").write_bytes(b"\x89PNG not really")     # a bad photo costs that photo (logged) ...
+    r = egoreg("map", "build", "--images", photos, "--out", tmp_path / "m")
+    assert_clean_error(r, "a map needs at least 2 readable photos")  # ... which leaves one here
+    assert "skipping 01.png: cannot decode image" in r.stderr
     (photos / "01.png").write_bytes(b"")
-    assert_clean_error(egoreg("map", "build", "--images", photos, "--out", tmp_path / "m"), "image file is empty")
+    r = egoreg("map", "build", "--images", photos, "--out", tmp_path / "m")
+    assert_clean_error(r, "a map needs at least 2 readable photos")
+    assert "skipping 01.png: image file is empty" in r.stderr
+    assert_clean_error(egoreg("map", "build", "--images", photos, "--list", _names(tmp_path, "00.png"),
+                              "--out", tmp_path / "m"), "a map needs at least 2 overlapping photos")
     cams = tmp_path / "cams.csv"
     cams.write_text("name,width,height,fx,fy,cx,cy,qw,qx,qy,qz,tx,ty,tz\n00.png,160,120,100,100,80,60,1,0,0,0,0,0,0\n")
     shutil.copy(photos / "00.png", photos / "01.png")
+    shutil.copy(photos / "00.png", photos / "02.png")
     assert_clean_error(egoreg("map", "build", "--images", photos, "--cameras", cams, "--out", tmp_path / "m"),
                        "no intrinsics for 2 image(s)")
     assert not (tmp_path / "m").exists() and not list(tmp_path.glob(".m.*"))

@@ -3,7 +3,10 @@ exposes ``register(subparsers)``; its handler gets the parsed args and returns a
 
 Errors that are the user's (bad paths, corrupt images, a wrong map) are raised as
 ``CliError`` / ``InputError`` / ``MapError`` and printed as one line with exit status 2,
-never as a traceback.
+never as a traceback; so are the machine's refusals (``OSError``: a read-only folder, a full
+disk), with the path and the system's reason (``-v`` adds the traceback). Output piped into a
+reader that stops early (``egoreg map info MAP | head -1``) ends quietly with status 141, as
+a process killed by SIGPIPE would.
 """
 from __future__ import annotations
 
@@ -67,13 +70,34 @@ def main(argv=None) -> int:
         parser.print_help()
         return 2
     try:
-        return int(args.func(args) or 0)
+        rc = int(args.func(args) or 0)
+        sys.stdout.flush()    # inside the try: a reader gone is seen here, not at exit
+        return rc
+    except BrokenPipeError:
+        return _broken_pipe()
     except user_errors() as exc:
         print(f"egoreg {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:   # permissions, disk full, a folder where a file was expected ...
+        logging.getLogger(__name__).debug("OSError", exc_info=True)
+        where = f": {exc.filename}" if exc.filename else ""
+        print(f"egoreg {args.command}: error: {exc.strerror or exc}{where}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"egoreg {args.command}: interrupted", file=sys.stderr)
         return 130
+
+
+def _broken_pipe() -> int:
+    """stdout's reader went away: point stdout at /dev/null so the interpreter's final flush
+    does not raise again, and exit as SIGPIPE would."""
+    import os
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+    return 141
 
 
 if __name__ == "__main__":  # pragma: no cover

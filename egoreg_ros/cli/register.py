@@ -50,9 +50,11 @@ def run(args) -> int:
     if args.names_file and not args.images:
         raise CliError("--list goes with --images")
     cameras = read_cameras_csv(args.cameras) if args.cameras else None
+    if cameras is not None and not cameras and not args.images:
+        raise CliError(f"{args.cameras}: lists no camera (header only): no intrinsics for any frame")
     if args.images:
         names = list_images(args.images, args.names_file)
-        if cameras is not None and len(cameras) > 1:
+        if cameras is not None and len(cameras) != 1:   # a single row applies to every frame
             missing = [n for n in names if n not in cameras]
             if missing:
                 raise CliError(f"{args.cameras}: no intrinsics for {len(missing)} of the {len(names)} query "

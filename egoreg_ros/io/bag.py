@@ -322,11 +322,14 @@ def open_bag_reader(path):
     path = Path(path)
     if not path.exists():
         raise BagError(f"bag not found: {path}")
+    if path.is_dir() and not (path / "metadata.yaml").is_file():
+        raise BagError(f"not a rosbag2 recording (no metadata.yaml in the folder): {path}")
     try:
         reader = Reader(path)
         reader.open()
     except Exception as exc:  # rosbags raises ReaderError and others on damaged bags
-        raise BagError(f"cannot open bag {path}: {exc}") from None
+        what = "its metadata.yaml is not rosbag2 metadata" if "metadata" in str(exc).lower() else str(exc)
+        raise BagError(f"cannot open bag {path}: {what}") from None
     return reader
 
 

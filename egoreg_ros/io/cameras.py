@@ -3,10 +3,20 @@
 Columns: ``name,width,height,fx,fy,cx,cy,qw,qx,qy,qz,tx,ty,tz``: pinhole intrinsics in the
 OpenCV pixel convention (centre of the first pixel at (0, 0)) and the world-to-camera pose
 ``x_cam = R(q) x_world + t`` (:class:`~egoreg_ros.geometry.CameraPose`).
+
+Validated on read, here and only here (every command reads cameras through
+:func:`read_cameras_csv`): each value finite, width and height positive, focal lengths
+positive, the principal point inside the image (-0.5 <= cx <= width - 0.5, likewise cy), a
+non-zero quaternion, every name once. Each of these, left through, gave a wrong pose reported
+``ok`` or a hang (a negative focal: 28 m off; fx/fy swapped with cx/cy: 11-24 m off; a name
+listed twice, the last row winning: 2.85 m off; NaN fx: COLMAP mapping hung). A header-only
+file reads as no cameras (the commands then report the frames it has no intrinsics for); a
+binary or undecodable file is a :class:`CamerasFileError`.
 """
 from __future__ import annotations
 
 import csv
+import math
 from pathlib import Path
 
 import numpy as np
@@ -24,28 +34,58 @@ class CamerasFileError(ValueError):
 
 def _parse_row(row: dict, path: Path, line: int) -> CameraPose:
     try:
-        return CameraPose(
-            name=row["name"], width=int(float(row["width"])), height=int(float(row["height"])),
-            fx=float(row["fx"]), fy=float(row["fy"]), cx=float(row["cx"]), cy=float(row["cy"]),
-            qvec=np.array([float(row[k]) for k in ("qw", "qx", "qy", "qz")]),
-            tvec=np.array([float(row[k]) for k in ("tx", "ty", "tz")]))
+        values = {k: float(row[k]) for k in CAMERA_COLUMNS[1:]}
     except (KeyError, TypeError, ValueError) as exc:
         raise CamerasFileError(f"{path}:{line}: cannot read camera row ({exc!s})") from None
+    bad = [k for k, v in values.items() if not math.isfinite(v)]
+    if bad:
+        raise CamerasFileError(f"{path}:{line}: {', '.join(bad)} not a finite number")
+    name = (row.get("name") or "").strip()
+    if not name:
+        raise CamerasFileError(f"{path}:{line}: empty name")
+    w, h = values["width"], values["height"]
+    if w != int(w) or h != int(h) or w < 1 or h < 1:
+        raise CamerasFileError(f"{path}:{line}: width and height must be positive integers, got {w:g}x{h:g}")
+    if values["fx"] <= 0 or values["fy"] <= 0:
+        raise CamerasFileError(f"{path}:{line}: focal lengths must be positive, got fx={values['fx']:g} "
+                               f"fy={values['fy']:g}")
+    cx, cy = values["cx"], values["cy"]
+    if not (-0.5 <= cx <= w - 0.5 and -0.5 <= cy <= h - 0.5):
+        raise CamerasFileError(f"{path}:{line}: principal point ({cx:g}, {cy:g}) outside the {w:g}x{h:g} image "
+                               f"(columns are {','.join(CAMERA_COLUMNS[1:7])})")
+    q = np.array([values[k] for k in ("qw", "qx", "qy", "qz")])
+    if not np.linalg.norm(q) > 1e-9:
+        raise CamerasFileError(f"{path}:{line}: the quaternion (qw, qx, qy, qz) is zero")
+    return CameraPose(name=name, width=int(w), height=int(h), fx=values["fx"], fy=values["fy"], cx=cx, cy=cy,
+                      qvec=q, tvec=np.array([values[k] for k in ("tx", "ty", "tz")]))
 
 
 def read_cameras_csv(path) -> dict[str, CameraPose]:
-    """Read a cameras.csv (or the leading columns of a poses.csv) keyed by image name."""
+    """Read and validate a cameras.csv (or the leading columns of a poses.csv) keyed by image
+    name; raises CamerasFileError with the file and line of the first bad row."""
     path = Path(path)
     if not path.is_file():
         raise CamerasFileError(f"cameras file not found: {path}")
-    with open(path, newline="") as f:
-        reader = csv.DictReader(f)
-        missing = [c for c in CAMERA_COLUMNS if c not in (reader.fieldnames or [])]
-        if missing:
-            raise CamerasFileError(f"{path}: missing columns {missing}; expected {','.join(CAMERA_COLUMNS)}")
-        cams = {}
-        for i, row in enumerate(reader, start=2):
-            cams[row["name"]] = _parse_row(row, path, i)
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            reader = csv.DictReader(f)
+            missing = [c for c in CAMERA_COLUMNS if c not in (reader.fieldnames or [])]
+            if missing:
+                raise CamerasFileError(f"{path}: not a cameras file: missing columns {missing}; expected "
+                                       f"{','.join(CAMERA_COLUMNS)}")
+            cams: dict[str, CameraPose] = {}
+            first_line: dict[str, int] = {}
+            for row in reader:
+                line = reader.line_num
+                cam = _parse_row(row, path, line)
+                if cam.name in cams:
+                    raise CamerasFileError(f"{path}:{line}: {cam.name!r} is listed twice (first on line "
+                                           f"{first_line[cam.name]})")
+                cams[cam.name], first_line[cam.name] = cam, line
+    except UnicodeDecodeError:
+        raise CamerasFileError(f"{path}: not a cameras file (binary or not UTF-8 text)") from None
+    except csv.Error as exc:
+        raise CamerasFileError(f"{path}: not a cameras file ({exc})") from None
     return cams
 
 

@@ -19,7 +19,11 @@ def read_gray(path) -> np.ndarray:
     data = np.fromfile(str(path), dtype=np.uint8)
     if data.size == 0:
         raise InputError(f"image file is empty: {path}")
-    img = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE)
+    try:
+        img = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE)
+    except cv2.error as exc:   # e.g. a header claiming 100000x100000 pixels (OpenCV's size limit)
+        reason = "image too large" if "MAX_IMAGE_PIXELS" in str(exc) else "cannot decode image"
+        raise InputError(f"{reason} (its header may be corrupt): {path}") from None
     if img is None or img.size == 0:
         raise InputError(f"cannot decode image (corrupt or unsupported format): {path}")
     return img
@@ -38,7 +42,8 @@ def list_images(folder, names_file=None) -> list[str]:
     else:
         names = sorted(p.name for p in folder.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS)
     if not names:
-        raise InputError(f"no images in {folder}")
+        raise InputError(f"no image names in the list {names_file}" if names_file is not None
+                         else f"no images in {folder}")
     return names
 
 
@@ -47,4 +52,10 @@ def read_names_file(path) -> list[str]:
     path = Path(path)
     if not path.is_file():
         raise InputError(f"list file not found: {path}")
-    return [ln.strip() for ln in path.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise InputError(f"not a list of image names (binary or not UTF-8 text): {path}") from None
+    if "\x00" in text:
+        raise InputError(f"not a list of image names (binary): {path}")
+    return [ln.strip() for ln in text.splitlines() if ln.strip() and not ln.startswith("#")]

@@ -7,11 +7,16 @@ tangent (rad) first, then translation; for unit keypoint noise), then ``matches`
 ``status`` (``ok``, ``failed: <why>``, ``pruned: <why>``, ``skipped: <why>``).
 A frame that does not register has its pose and covariance cells empty: never a
 fabricated pose. Rows are flushed (and fsynced) as they are written, so an interrupted
-run keeps every pose already computed.
+run keeps every pose already computed. A row is written whole or not at all: when a write
+fails (disk full), the file is cut back to the rows before it and the error reported. The
+reader skips, with a warning, a row whose number of cells is not the header's (a row cut
+short by a crash, or an older writer's) and refuses a file whose cells do not parse.
 """
 from __future__ import annotations
 
 import csv
+import io
+import logging
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +29,8 @@ from .files import InputError
 
 COV_COLUMNS = [f"cov_{i}_{j}" for i in range(6) for j in range(6)]
 POSE_COLUMNS = CAMERA_COLUMNS + ["inliers", "time_s"] + COV_COLUMNS + ["matches", "status"]
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -39,21 +46,44 @@ class PoseRow:
 
 
 class PoseLogWriter:
-    """Append rows to poses.csv as they are produced."""
+    """Append rows to poses.csv as they are produced, each whole or not at all."""
 
     def __init__(self, path, overwrite: bool = False):
         self.path = Path(path)
+        if self.path.is_dir():
+            raise InputError(f"{self.path} is a folder: give the output file's name (e.g. {self.path / 'poses.csv'})")
         if self.path.exists() and not overwrite:
             raise InputError(f"{self.path} exists (use --overwrite to replace it)")
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._f = open(self.path, "w", newline="")
-        self._w = csv.writer(self._f)
-        self._w.writerow(POSE_COLUMNS)
-        self._sync()
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._f = open(self.path, "wb")
+        except OSError as exc:
+            raise InputError(f"cannot write {self.path}: {exc.strerror or exc}") from None
+        self.rows = 0
+        self._append(self._line(POSE_COLUMNS))
 
-    def _sync(self) -> None:
-        self._f.flush()
-        os.fsync(self._f.fileno())
+    @staticmethod
+    def _line(cells) -> bytes:
+        buf = io.StringIO()
+        csv.writer(buf, lineterminator="\n").writerow(cells)
+        return buf.getvalue().encode()
+
+    def _append(self, data: bytes) -> None:
+        """Write ``data`` and fsync; on failure cut the file back to where it was, then raise."""
+        start = self._f.tell()
+        try:
+            self._f.write(data)
+            self._f.flush()
+            os.fsync(self._f.fileno())
+        except OSError as exc:
+            try:
+                self._f.seek(start)
+                self._f.truncate(start)
+                self._f.flush()
+            except OSError:
+                pass
+            raise InputError(f"cannot write {self.path} ({exc.strerror or exc}); it keeps the {self.rows} "
+                             f"row(s) written before") from None
 
     def write(self, row: PoseRow) -> None:
         c = row.camera
@@ -62,14 +92,16 @@ class PoseLogWriter:
         cov = ([repr(float(v)) for v in np.asarray(row.covariance).ravel()]
                if row.registered and row.covariance is not None else [""] * 36)
         status = row.status or ("ok" if row.registered else "failed")
-        self._w.writerow([row.name, *intr, *[repr(v) if isinstance(v, float) else v for v in pose],
-                          int(row.inliers), f"{row.time_s:.4f}", *cov, int(row.matches), status])
-        self._sync()
+        self._append(self._line([row.name, *intr, *[repr(v) if isinstance(v, float) else v for v in pose],
+                                 int(row.inliers), f"{row.time_s:.4f}", *cov, int(row.matches), status]))
+        self.rows += 1
 
     def close(self) -> None:
         if not self._f.closed:
-            self._sync()
-            self._f.close()
+            try:
+                self._f.close()
+            except OSError:
+                pass   # every row was fsynced as written
 
     def __enter__(self):
         return self
@@ -84,15 +116,30 @@ def read_poses_csv(path) -> dict[str, PoseRow]:
     path = Path(path)
     if not path.is_file():
         raise CamerasFileError(f"poses file not found: {path}")
+    try:
+        return _read_poses(path)
+    except UnicodeDecodeError:
+        raise CamerasFileError(f"{path}: not a poses file (binary or not UTF-8 text)") from None
+    except csv.Error as exc:
+        raise CamerasFileError(f"{path}: not a poses file ({exc})") from None
+
+
+def _read_poses(path: Path) -> dict[str, PoseRow]:
     out: dict[str, PoseRow] = {}
-    with open(path, newline="") as f:
+    with open(path, newline="", encoding="utf-8") as f:
         r = csv.DictReader(f)
         if not r.fieldnames or "name" not in r.fieldnames:
             raise CamerasFileError(f"{path}: not a poses/cameras CSV (no 'name' column)")
         missing = [c for c in ("qw", "qx", "qy", "qz", "tx", "ty", "tz") if c not in r.fieldnames]
         if missing:
             raise CamerasFileError(f"{path}: missing columns {missing}")
-        for line, row in enumerate(r, start=2):
+        for row in r:
+            line = r.line_num
+            if None in row or None in row.values():     # more or fewer cells than the header
+                cells = sum(v is not None for k, v in row.items() if k is not None) + len(row.get(None) or [])
+                log.warning("%s:%d: skipping a malformed row (%d cells, the header has %d)", path, line, cells,
+                            len(r.fieldnames))
+                continue
             try:
                 registered = all((row.get(k) or "").strip() for k in ("qw", "qx", "qy", "qz", "tx", "ty", "tz"))
                 if "status" in row and row["status"] is not None and row["status"].strip():

@@ -39,11 +39,18 @@ def image_folder_frames(folder, names_file=None, rate_hz: float = 30.0) -> Itera
 
 def video_frames(path, gray: bool = True) -> Iterator[Frame]:
     """The frames of a video file (cv2.VideoCapture), named ``frame_000000``, ... and stamped by
-    the video's frame rate; 8-bit grey, or BGR with ``gray=False``."""
-    import cv2
+    the video's frame rate; 8-bit grey, or BGR with ``gray=False``. A missing path or a folder
+    is an InputError at the call, before anything is written."""
     path = Path(path)
+    if path.is_dir():
+        raise InputError(f"--video wants a video file, {path} is a folder (a folder of images: --images)")
     if not path.is_file():
         raise InputError(f"video not found: {path}")
+    return _video_frames(path, gray)
+
+
+def _video_frames(path: Path, gray: bool) -> Iterator[Frame]:
+    import cv2
     cap = cv2.VideoCapture(str(path))
     if not cap.isOpened():
         raise InputError(f"cannot open video (corrupt or unsupported codec): {path}")
@@ -65,7 +72,14 @@ def video_frames(path, gray: bool = True) -> Iterator[Frame]:
 
 
 def bag_frames(path, topic: str | None = None) -> Iterator[Frame]:
-    """A rosbag2's image topic; undecodable messages come out as frames with an error."""
+    """A rosbag2's image topic; undecodable messages come out as frames with an error. A path
+    that is not a bag is a BagError at the call, before anything is written."""
+    from .bag import open_bag_reader
+    open_bag_reader(path).close()
+    return _bag_frames(path, topic)
+
+
+def _bag_frames(path, topic: str | None) -> Iterator[Frame]:
     from .bag import iter_bag_frames
     skipped: list[tuple[int, str]] = []
 

@@ -84,6 +84,12 @@ def build_map(images_dir, out, names_file=None, cameras_csv=None, align_csv=None
         if missing:
             raise InputError(f"{cameras_csv}: no intrinsics for {len(missing)} image(s): {', '.join(missing[:5])}")
     gt_cams = read_cameras_csv(align_csv) if align_csv else None
+    if gt_cams is not None and sum(n in gt_cams for n in names) < 3:
+        raise InputError(f"{align_csv}: alignment needs ground truth for at least 3 of the images, it has "
+                         f"{sum(n in gt_cams for n in names)} of {len(names)}")
+    if len(names) < 2:
+        raise InputError(f"a map needs at least 2 overlapping photos, {images_dir} has {len(names)}"
+                         + (" listed" if names_file else ""))
     log.info("building a map from %d images in %s", len(names), images_dir)
 
     with MapWriter(out, overwrite=overwrite) as writer, tempfile.TemporaryDirectory(prefix="egoreg-sfm-") as work:
@@ -92,8 +98,13 @@ def build_map(images_dir, out, names_file=None, cameras_csv=None, align_csv=None
         t0 = time.perf_counter()
         sift = get_extractor("sift", max_keypoints=opts.sift_max_keypoints)
         feats, grays = {}, {}
-        for i, n in enumerate(names):
-            g = read_gray(images_dir / n)
+        for i, n in enumerate(list(names)):
+            try:
+                g = read_gray(images_dir / n)
+            except InputError as exc:    # one unreadable photo costs that photo, not the build
+                log.warning("skipping %s: %s", n, exc)
+                names.remove(n)
+                continue
             if known_cams is not None and (g.shape[1], g.shape[0]) != (known_cams[n].width, known_cams[n].height):
                 raise InputError(f"{n}: image is {g.shape[1]}x{g.shape[0]} but cameras file says "
                                  f"{known_cams[n].width}x{known_cams[n].height}")
@@ -101,6 +112,8 @@ def build_map(images_dir, out, names_file=None, cameras_csv=None, align_csv=None
             grays[n] = g  # for XFeat and the matchers' precomputed database extras
             if (i + 1) % 10 == 0 or i + 1 == len(names):
                 log.info("  SIFT: %d/%d images (%d keypoints in the last)", i + 1, len(names), len(feats[n]))
+        if len(names) < 2:
+            raise InputError(f"a map needs at least 2 readable photos, {images_dir} has {len(names)}")
         timings["features_s"] = time.perf_counter() - t0
 
         # ---------------------------------------------------------- database

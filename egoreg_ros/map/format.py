@@ -19,7 +19,13 @@ A map is a folder::
 The writer builds the folder under a temporary name beside the target and renames it into
 place, so a failed build never leaves a half map, and an existing map is replaced only
 once the new one is complete. The reader checks the manifest's format and version and every
-file's checksum and says what is wrong with an old, partial or damaged map.
+file's checksum and says what is wrong with an old, partial or damaged map (an array file that
+does not load, even with a checksum that matches, is a damaged map too).
+
+A build killed (kill -9) leaves its ``.MAP.building-PID-*`` folder, and one killed between the
+two renames of the commit leaves ``.MAP.old-PID`` with no MAP: the next build of MAP, or the
+next reader of MAP, removes the leftovers of dead processes and renames the old map back into
+place (:func:`recover_leftovers`).
 """
 from __future__ import annotations
 
@@ -30,6 +36,8 @@ import logging
 import os
 import shutil
 import tempfile
+import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -48,6 +56,53 @@ MANIFEST = "manifest.json"
 
 class MapError(Exception):
     """A map that is missing, partial, damaged or of another format version."""
+
+
+# ---------------------------------------------------------------- leftovers of killed builds
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _leftover_pid(p: Path, tag: str) -> int | None:
+    """The pid in ``.NAME.<tag>-PID[-...]``; None if the name carries none (an older build)."""
+    rest = p.name.split(f".{tag}-", 1)[1]
+    head = rest.split("-", 1)[0]
+    return int(head) if head.isdigit() else None
+
+
+def recover_leftovers(out) -> None:
+    """Remove the ``.building`` folders of dead builds of ``out``; if ``out`` is missing but a
+    dead build left ``.NAME.old-PID`` (killed between its two renames), rename it back."""
+    out = Path(out)
+    parent = out.parent
+    if not parent.is_dir():
+        return
+    dead = lambda p, tag: (lambda pid: pid is None or not _pid_alive(pid))(_leftover_pid(p, tag))  # noqa: E731
+    olds = sorted((p for p in parent.glob(f".{out.name}.old-*") if p.is_dir() and dead(p, "old")),
+                  key=lambda p: p.stat().st_mtime)
+    if olds and not out.exists():
+        log.warning("%s: restoring the previous map from %s (a build was interrupted while replacing it)",
+                    out, olds[-1].name)
+        os.replace(olds.pop(), out)
+    for p in olds + [p for p in parent.glob(f".{out.name}.building-*") if p.is_dir() and dead(p, "building")]:
+        log.warning("removing %s, left by an interrupted map build", p)
+        shutil.rmtree(p, ignore_errors=True)
+
+
+def _load_npz(path: Path, map_path: Path) -> dict:
+    """Every array of an .npz of the map; a file that does not load is a damaged map."""
+    try:
+        with np.load(path) as z:
+            return {k: z[k] for k in z.files}
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+        raise MapError(f"{map_path}: damaged map, {path.relative_to(map_path)} does not load "
+                       f"({type(exc).__name__}: {exc})") from None
 
 
 # ---------------------------------------------------------------- writing
@@ -89,10 +144,17 @@ class MapWriter:
 
     def __init__(self, out, overwrite: bool = False):
         self.out = Path(out)
+        recover_leftovers(self.out)
         if self.out.exists() and not overwrite:
             raise MapError(f"{self.out} already exists (use --overwrite to replace it)")
-        self.out.parent.mkdir(parents=True, exist_ok=True)
-        self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.building-", dir=self.out.parent))
+        if self.out.exists() and not self.out.is_dir():
+            raise MapError(f"{self.out} is a file, not a map folder: give another --out")
+        try:
+            self.out.parent.mkdir(parents=True, exist_ok=True)
+            self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.building-{os.getpid()}-",
+                                             dir=self.out.parent))
+        except OSError as exc:
+            raise MapError(f"cannot write the map beside {self.out}: {exc.strerror or exc}") from None
         self.manifest: dict = {"format": MAP_FORMAT, "version": MAP_FORMAT_VERSION}
         self._committed = False
 
@@ -168,6 +230,8 @@ def _json_default(o):
 def read_manifest(path) -> dict:
     path = Path(path)
     if not path.exists():
+        recover_leftovers(path)
+    if not path.exists():
         raise MapError(f"map not found: {path}")
     if not path.is_dir():
         raise MapError(f"not a map folder: {path}")
@@ -179,6 +243,8 @@ def read_manifest(path) -> dict:
         manifest = json.loads(mf.read_text())
     except (OSError, ValueError) as exc:
         raise MapError(f"{mf}: unreadable manifest ({exc})") from None
+    if not isinstance(manifest, dict):
+        raise MapError(f"{mf}: unreadable manifest (not a JSON object)")
     if manifest.get("format") != MAP_FORMAT:
         raise MapError(f"{path}: not an egoreg map (format {manifest.get('format')!r})")
     if manifest.get("version") != MAP_FORMAT_VERSION:
@@ -190,6 +256,10 @@ def read_manifest(path) -> dict:
 def verify_files(path, manifest: dict, checksums: bool = True) -> None:
     path = Path(path)
     files = manifest.get("files", {})
+    kinds = manifest.get("features", [])
+    if (not isinstance(files, dict) or not all(isinstance(m, dict) for m in files.values())
+            or not isinstance(kinds, list) or not all(isinstance(k, str) for k in kinds)):
+        raise MapError(f"{path}: damaged map, the manifest's file or feature list is malformed")
     for rel, meta in files.items():
         p = path / rel
         if not p.is_file():
@@ -212,8 +282,8 @@ class LocalizationMap:
         verify_files(self.path, self.manifest, checksums=verify_checksums)
         try:
             self.cameras: dict[str, CameraPose] = read_cameras_csv(self.path / "cameras.csv")
-            with np.load(self.path / "points3D.npz") as z:
-                ids, xyz = z["ids"].astype(np.int64), z["xyz"].astype(np.float64)
+            z = _load_npz(self.path / "points3D.npz", self.path)
+            ids, xyz = z["ids"].astype(np.int64), z["xyz"].astype(np.float64)
         except (OSError, ValueError, KeyError) as exc:
             raise MapError(f"{self.path}: damaged map ({exc})") from None
         self.point_ids = ids
@@ -242,8 +312,7 @@ class LocalizationMap:
                 raise MapError(f"{self.path}: the map has no {kind} features (it has: "
                                f"{', '.join(self.feature_kinds) or 'none'}); rebuild with "
                                f"`egoreg map build --features {kind}`")
-            with np.load(p) as z:
-                a = {k: z[k] for k in z.files}
+            a = _load_npz(p, self.path)
             a["names"] = [str(n) for n in a["names"]]
             a["index"] = {n: i for i, n in enumerate(a["names"])}
             a["descriptors"] = a["descriptors"].astype(np.float32)
@@ -254,8 +323,7 @@ class LocalizationMap:
         if kind not in self._extras:
             p = self.path / "features" / f"{kind}.extras.npz"
             if p.is_file():
-                with np.load(p) as z:
-                    self._extras[kind] = {k: z[k].astype(np.float32) for k in z.files}
+                self._extras[kind] = {k: v.astype(np.float32) for k, v in _load_npz(p, self.path).items()}
             else:
                 self._extras[kind] = {}
         return self._extras[kind]
@@ -292,8 +360,10 @@ class LocalizationMap:
             p = self.path / "retrieval" / f"{kind}.npz"
             if not p.is_file():
                 raise MapError(f"{self.path}: the map has no retrieval index for {kind} features")
-            with np.load(p) as z:
-                self._retrieval[kind] = RetrievalIndex.from_arrays({k: z[k] for k in z.files})
+            try:
+                self._retrieval[kind] = RetrievalIndex.from_arrays(_load_npz(p, self.path))
+            except (KeyError, ValueError, IndexError) as exc:
+                raise MapError(f"{self.path}: damaged map, retrieval/{kind}.npz ({exc})") from None
         return self._retrieval[kind]
 
     def reconstruction(self):
