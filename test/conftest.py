@@ -37,6 +37,22 @@ def shared_data() -> Path:
     return require_data(shared_data_dir())
 
 
+# Markers (registered in setup.cfg): ``ros`` (real DDS), ``slow`` (more than a few seconds),
+# ``learned`` (torch + XFeat). Modules mark themselves (``pytestmark``); tests that use the
+# session's synthetic data set or maps are marked here, since building those takes minutes.
+# ``pytest -m "not slow"`` is the fast core (README).
+_SLOW_FIXTURES = {"synthetic_scene", "synthetic_map", "synthetic_xfeat_map"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        names = set(getattr(item, "fixturenames", ()))
+        if names & _SLOW_FIXTURES:
+            item.add_marker(pytest.mark.slow)
+        if "synthetic_xfeat_map" in names:
+            item.add_marker(pytest.mark.learned)
+
+
 @pytest.fixture(scope="session")
 def synthetic_scene(tmp_path_factory) -> Path:
     """The synthetic landmark data set (``egoreg synth --small --seed 0``), generated once per

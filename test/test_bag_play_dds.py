@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 pytest.importorskip("rclpy")
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 import ros_harness as H  # noqa: E402
 

@@ -18,6 +18,7 @@ from egoreg_ros.io.cameras import read_cameras_csv
 from egoreg_ros.ros.harness import allocate_domain_id, match_ground_truth, run_replay
 
 pytest.importorskip("rclpy")
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 @pytest.fixture(scope="module")
 def bags(synthetic_scene, tmp_path_factory):

@@ -22,7 +22,10 @@ def test_fields_round_trip():
 
 @pytest.mark.parametrize("bad,match", [((320, 240, [0.0] * 9), "not calibrated"),
                                        ((0, 240, K9), "no image size"),
-                                       ((320, 240, K9[:6]), "9 values")])
+                                       ((320, 240, K9[:6]), "9 values"),
+                                       ((320, 240, [300.0, 0, 500, 0, 300, 120, 0, 0, 1]), "principal point"),
+                                       ((320, 240, [300.0, 0, 160, 0, float("nan"), 120, 0, 0, 1]),
+                                        "not calibrated")])
 def test_unusable_camera_info(bad, match):
     with pytest.raises(CameraInfoError, match=match):
         intrinsics_from_camera_info(*bad)

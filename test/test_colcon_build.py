@@ -14,6 +14,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = [pytest.mark.slow]
+
 REPO = Path(__file__).resolve().parents[1]
 PACKAGE_FILES = ["egoreg_ros", "config", "resource", "package.xml", "setup.py", "setup.cfg"]
 

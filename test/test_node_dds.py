@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 pytest.importorskip("rclpy")
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 import ros_harness as H  # noqa: E402
 from fake_localizer_node import FakeLocalizer, read_record  # noqa: E402

@@ -9,6 +9,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 pytest.importorskip("rclpy")
+pytestmark = [pytest.mark.ros]
 from diagnostic_msgs.msg import DiagnosticStatus  # noqa: E402
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image  # noqa: E402
 

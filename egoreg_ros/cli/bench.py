@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import importlib
 
-_BENCHMARKS = ["register", "match", "pruning", "replay", "speed", "synth"]
+_BENCHMARKS = ["register", "match", "pruning", "replay", "soak", "speed", "synth"]
 
 
 def register(sub) -> None:
-    p = sub.add_parser("bench", help="benchmarks (registration, matching, pruning, replay)",
+    p = sub.add_parser("bench", help="benchmarks (registration, matching, pruning, replay, soak)",
                        description="Benchmarks: run by hand, figures recorded in docs/BENCHMARKS.md.")
     bsub = p.add_subparsers(dest="bench", metavar="BENCHMARK")
     for name in _BENCHMARKS:

@@ -57,6 +57,9 @@ def intrinsics_from_camera_info(width: int, height: int, k, d=(), distortion_mod
         raise CameraInfoError(f"CameraInfo has no image size ({width}x{height})")
     if not (fx > 0 and fy > 0) or not np.all(np.isfinite(k)):
         raise CameraInfoError(f"CameraInfo K has no focal length (fx={fx}, fy={fy}): camera not calibrated")
+    if not (-0.5 <= cx <= int(width) - 0.5 and -0.5 <= cy <= int(height) - 0.5):
+        raise CameraInfoError(f"CameraInfo principal point ({cx:g}, {cy:g}) is outside the {width}x{height} "
+                              f"image (K is row-major: fx 0 cx / 0 fy cy / 0 0 1)")
     cam = CameraPose(name=name, width=int(width), height=int(height),
                      fx=float(fx), fy=float(fy), cx=float(cx), cy=float(cy))
     return Intrinsics(cam, str(distortion_model or ""), tuple(float(v) for v in np.asarray(d).reshape(-1)))
