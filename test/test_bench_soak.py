@@ -7,7 +7,7 @@ from egoreg_ros.benchmarks.soak import rss_bytes, summarize_rss
 
 
 def test_rss_of_a_live_and_a_gone_process():
-    p = subprocess.Popen([sys.executable, "-c", "b = bytearray(64 << 20); import time; time.sleep(30)"])
+    p = subprocess.Popen([sys.executable, "-c", "b = b\"x\" * (64 << 20); import time; time.sleep(30)"])
     try:
         import time
         deadline = time.monotonic() + 20

@@ -130,6 +130,8 @@ def test_commands_refuse_bad_intrinsics_with_one_line(tmp_path, tiny_map, photos
                        "no intrinsics for 3 of the 3 query image(s)")
     assert_clean_error(egoreg("map", "build", "--images", photos, "--cameras", cams, "--out", tmp_path / "m"),
                        "no intrinsics for 3 image(s)")
+    assert_clean_error(egoreg("register", "--map", tiny_map, "--bag", photos, "--cameras", cams, "--out", out),
+                       "lists no camera (header only)")
     # binary --cameras, binary --gt, binary poses
     cams.write_bytes(bytes(range(256)) * 8)
     assert_clean_error(egoreg("register", "--map", tiny_map, "--images", photos, "--cameras", cams, "--out", out),
