@@ -344,13 +344,13 @@ def replace(a, b):
     real(a, b)
     if str(a) == {str(out)!r}:      # the commit's first rename: the old map moved aside
         open({str(ready)!r}, "w").close()
-        time.sleep(60)
+        time.sleep(600)
 F.os.replace = replace
 Scene(seed=3, n_points=300, n_db=4).write_map({str(out)!r}, overwrite=True)
 """
     p = subprocess.Popen([sys.executable, "-c", code], env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
     try:
-        for _ in range(1200):
+        for _ in range(6000):            # up to 5 min on a loaded machine
             if ready.exists() or p.poll() is not None:
                 break
             __import__("time").sleep(0.05)
