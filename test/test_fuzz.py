@@ -111,6 +111,23 @@ def test_fuzzed_poses_csv_reads_rows_or_raises(tmp_path):
     assert read_ok >= 1
 
 
+def test_fuzzed_labels_csv_reads_or_raises(tmp_path):
+    from egoreg_ros.io.labels import FrameLabel, read_labels_csv
+    rng = np.random.default_rng(6)
+    good = ("name,unstable,angular_speed_deg_s,blur_px,landmark_fraction\n"
+            + "".join(f"{i:06d}.png,{i % 2},{10.0 * i},{0.5 * i},0.{i}\n" for i in range(8))).encode()
+    p = tmp_path / "labels.csv"
+    p.write_bytes(good)
+    assert len(read_labels_csv(p)) == 8
+    for data in mutations(good, rng):
+        p.write_bytes(data)
+        try:
+            labels = read_labels_csv(p)
+        except InputError:
+            continue
+        assert all(isinstance(lb, FrameLabel) and lb.unstable in (0, 1) for lb in labels.values())
+
+
 def test_fuzzed_names_files_read_or_raise(tmp_path):
     rng = np.random.default_rng(4)
     good = "".join(f"{i:04d}.jpg\n" for i in range(10)).encode()

@@ -53,7 +53,16 @@ def read_labels_csv(path) -> dict[str, FrameLabel]:
     path = Path(path)
     if not path.is_file():
         raise InputError(f"labels file not found: {path}")
-    with open(path, newline="") as f:
+    try:
+        return _read_labels(path)
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a labels file (binary or not UTF-8 text)") from None
+    except csv.Error as exc:
+        raise InputError(f"{path}: not a labels file ({exc})") from None
+
+
+def _read_labels(path: Path) -> dict[str, FrameLabel]:
+    with open(path, newline="", encoding="utf-8") as f:
         reader = csv.DictReader(f)
         missing = [c for c in LABEL_COLUMNS if c not in (reader.fieldnames or [])]
         if missing:
