@@ -94,12 +94,14 @@ def test_play_keeps_types_content_and_scaled_timing(bag):
         i = (_stamp(m) - 3 * 10**9) // 100_000_000
         np.testing.assert_array_equal(np.frombuffer(bytes(m.data), np.uint8).reshape(48, 64), frames[i][1])
     assert lis.infos[0].k[0] == 50.0
-    # 10 Hz recorded, played at x4: the received span over the recorded span is 1/4; the player
-    # never publishes ahead of the scaled time (>= 1/4 minus delivery jitter) and a player that
-    # ignored --rate would give 1 (generous upper bound for a loaded machine)
-    recv_span = lis.images[-1][0] - lis.images[0][0]
-    rec_span = (stamps[-1] - stamps[0]) / 1e9
-    assert 0.15 < recv_span / rec_span < 0.75, (recv_span, rec_span)
+    # 10 Hz recorded, played at x4: 19 gaps of 25 ms. The player sleeps until each message is due,
+    # so its own playing time (printed; it includes a 0.3 s pause for the last deliveries) is never
+    # shorter than that, whatever the load; one that ignored --rate would take 1.9 s + 0.3 s.
+    # Timed by the player, not by the listener's callbacks, which a loaded machine delays unevenly.
+    import re
+    played = re.search(r"in ([0-9.]+) s", r.stdout)
+    assert played, r.stdout
+    assert 19 * 0.025 + 0.3 - 0.01 <= float(played.group(1)) < 19 * 0.1 + 0.3, r.stdout
 
 
 def test_restamp_and_topic_selection(bag):
