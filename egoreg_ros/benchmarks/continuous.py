@@ -43,6 +43,9 @@ def register(sub) -> None:
     p.add_argument("--fps", type=float, default=0.0, help="frame rate of image folders (default: 30, video: 10)")
     p.add_argument("--json", default=None, help="also write the figures to this JSON file")
     p.add_argument("--config", default=None, help="parameters YAML for every run")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="override a parameter for every run (repeatable), e.g. --set max_head_speed_m_s=20 "
+                        "for a car (kitti-snippet-1 moves 12 m/s)")
     p.add_argument("--calibrate", action="store_true",
                    help="also print the mean position NEES over every published pose for a grid of "
                         "track_noise_px x track_drift_m (the covariance's two scales; the protocol picks the "
@@ -99,7 +102,20 @@ def run(args) -> int:
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     conditions = [c.strip() for c in args.conditions.split(",") if c.strip()]
     base = LocalizerConfig.from_yaml(args.config) if args.config else LocalizerConfig()
-    cfgs = {m: LocalizerConfig(**{**base.to_dict(), "method": m, "track": True}) for m in methods}
+    overrides = {}
+    for item in args.set:
+        import yaml
+        from ..cli import CliError
+        if "=" not in item:
+            raise CliError(f"--set must be NAME=VALUE, got {item!r}")
+        k, v = item.split("=", 1)
+        overrides[k.strip()] = yaml.safe_load(v)
+    try:
+        base = LocalizerConfig.from_mapping({**base.to_dict(), **overrides})
+        cfgs = {m: LocalizerConfig(**{**base.to_dict(), "method": m, "track": True}).validate() for m in methods}
+    except ValueError as exc:
+        from ..cli import CliError
+        raise CliError(str(exc)) from None
     kinds = sorted({c.feature_kind for c in cfgs.values()} | {"sift"}, key=lambda k: k != "sift")
     work = Path(args.work)
     results, table, all_parts = {}, [], []
