@@ -199,3 +199,20 @@ def test_register_track_cli_writes_a_row_per_frame_with_its_source(synthetic_map
             assert r.covariance is not None and np.linalg.norm(r.camera.center - gt[r.name].center) < 1.0
     assert main(["-q", "register", "--map", str(synthetic_map), "--images", str(seq / "images"),
                  "--track-latency", "0.1", "--out", str(tmp_path / "x.csv")]) == 2
+
+
+def test_guided_replenishment_registers_near_the_prior_and_not_far_from_it(localizer, walk):
+    """localize_guided with the ground-truth pose as the prior registers the frame (the map
+    points of a few database images, matched around their projections); a prior 10 m off finds
+    nothing to match (the search radius is a few pixels)."""
+    _, gt, frames = walk
+    fr = frames[8]
+    cam = gt[fr.name]
+    db = [localizer.map.db_names[i] for i in range(min(5, len(localizer.map.db_names)))]
+    res = localizer.localize_guided(fr.image, cam, cam.qvec, cam.tvec, localizer.map.db_names, radius_px=12.0)
+    assert res.success, res.reason
+    assert np.linalg.norm(cam.with_pose(res.qvec, res.tvec).center - cam.center) < 0.1
+    assert len(res.inlier_point_ids) == res.num_inliers >= 12
+    far = cam.with_pose(cam.qvec, cam.tvec + np.array([10.0, 0.0, 0.0]))
+    res_far = localizer.localize_guided(fr.image, cam, far.qvec, far.tvec, db, radius_px=12.0)
+    assert not res_far.success, "a prior 10 m off must not give a pose"

@@ -12,7 +12,6 @@ in measure_xfeat_pairs.py. Run once per configuration so the peak RSS is that co
 """
 from __future__ import annotations
 
-import argparse
 import resource
 import sys
 import time
@@ -70,12 +69,6 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    add_arguments(ap)
-    return run(ap.parse_args(argv))
-
-
 def run(args) -> int:
     import torch
     torch.set_num_threads(args.threads)
@@ -112,6 +105,3 @@ def run(args) -> int:
           f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
     return 0
 
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

@@ -14,7 +14,6 @@ warm-up pair (model loading excluded), the fastest of --repeat runs. Peak RSS is
 """
 from __future__ import annotations
 
-import argparse
 import resource
 import sys
 import time
@@ -92,12 +91,6 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    add_arguments(ap)
-    return run(ap.parse_args(argv))
-
-
 def run(args) -> int:
     pairs = load_pairs(args.data)
     wglbs = [p[0] for p in pairs if p[0].startswith("WGLBS") and p[0] != "WGLBS_alupka"]
@@ -131,6 +124,3 @@ def run(args) -> int:
     print(f"\npeak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
     return 0
 
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

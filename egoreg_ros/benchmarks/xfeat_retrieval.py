@@ -21,7 +21,6 @@ level for comparison.
 """
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -92,12 +91,6 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    add_arguments(ap)
-    return run(ap.parse_args(argv))
-
-
 def run(args) -> int:
     extractors = {"sift": get_extractor("sift"),
                   "xfeat": get_extractor("xfeat", max_image_size=args.xfeat_size, num_threads=args.threads)}
@@ -135,6 +128,3 @@ def run(args) -> int:
                     sys.stdout.flush()
     return 0
 
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

@@ -10,7 +10,6 @@ matchable) per configuration, the fastest of --repeat runs (the machine is share
 """
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -47,12 +46,6 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    add_arguments(ap)
-    return run(ap.parse_args(argv))
-
-
 def run(args) -> int:
     a, b = (read_gray(p) for p in args.pair)
     print("| threads | size | max kp | kp | extract s/image | xfeat (MNN) s | xfeat_lg s | MNN matches | LG matches |")
@@ -74,6 +67,3 @@ def run(args) -> int:
                 sys.stdout.flush()
     return 0
 
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

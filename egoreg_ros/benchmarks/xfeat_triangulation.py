@@ -15,8 +15,6 @@ ground truth.
 """
 from __future__ import annotations
 
-import argparse
-import sys
 import time
 from pathlib import Path
 
@@ -64,12 +62,6 @@ def register(sub) -> None:
                        description=__doc__.split("\n\n")[0])
     add_arguments(p)
     p.set_defaults(func=run)
-
-
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    add_arguments(ap)
-    return run(ap.parse_args(argv))
 
 
 def run(args) -> int:
@@ -130,6 +122,3 @@ def run(args) -> int:
               f"{np.median(rot) if rot else float('nan'):.2f} | {within}/{len(queries)} |")
     return 0
 
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
