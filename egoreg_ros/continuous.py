@@ -92,7 +92,8 @@ class JobResult:
     job: Job
     kind: str                   # "register" or "replenish"
     result: object = None       # the localizer's PoseResult
-    seconds: float = 0.0
+    seconds: float = 0.0        # wall time
+    cpu_seconds: float = 0.0    # this process's CPU time: the wall time with the cores to itself
     verdict: str = ""           # accepted, confirmed, recovered, cold_start, gated, rejected, failed, stale
     reason: str = ""
 
@@ -257,7 +258,7 @@ class ContinuousLocalizer:
 
     def register(self, job: Job) -> JobResult:
         """Register ``job``'s frame: a full registration, or a replenishment (see module doc)."""
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         prior = None
         if self.wants_replenishment():
             with self._lock:
@@ -272,7 +273,7 @@ class ContinuousLocalizer:
             res = self.localizer.localize(job.gray, job.camera, window=job.window, name=job.name,
                                           intrinsics_known=job.intrinsics_known)
             kind = "register"
-        return JobResult(job, kind, res, time.perf_counter() - t0)
+        return JobResult(job, kind, res, time.perf_counter() - t0, time.process_time() - c0)
 
     def apply(self, jr: JobResult) -> JobResult:
         """Judge a finished registration; seed tracking with it when accepted. Returns ``jr``

@@ -5,8 +5,9 @@ front end for sequences (pruning + K+1 window), the Localizer, one poses.csv row
 
 :func:`register_frames_tracked` (``egoreg register --track``) runs the continuous localizer
 of the node (:class:`~egoreg_ros.continuous.ContinuousLocalizer`) instead: a row for every
-frame with its ``source``, registrations taking effect ``latency_s`` after their frame (the
-measured registration time by default: what the node does when frames come at their stamps),
+frame with its ``source``, registrations taking effect ``latency_s`` after their frame (by
+default the registration's measured CPU time: what it takes in the node with a core to itself,
+so that a run does not depend on how loaded the machine is),
 one registration in flight at a time and at most ``max_registration_rate`` per second of
 stream time, as in the node's worker.
 """
@@ -130,7 +131,7 @@ def register_frames_tracked(localizer: Localizer, frames: Iterable[Frame],
     """The continuous localizer over a frame sequence: one row per frame (see module doc).
 
     latency_s: seconds of stream time between a registration's frame and the frame at which its
-    result is applied; None: the measured registration time. ``on_row(row, FramePose)``.
+    result is applied; None: the registration's measured CPU time. ``on_row(row, FramePose)``.
     ``continuous``: a ContinuousLocalizer to use (default: a new one over ``localizer``);
     ``on_registration(JobResult)`` after each registration was judged."""
     from .continuous import ContinuousLocalizer
@@ -163,7 +164,7 @@ def register_frames_tracked(localizer: Localizer, frames: Iterable[Frame],
                 if out.job is not None and inflight is None and fr.stamp - last_start >= min_period:
                     last_start = fr.stamp
                     jr = cl.register(out.job)
-                    due = fr.stamp + (jr.seconds if latency_s is None else float(latency_s))
+                    due = fr.stamp + (jr.cpu_seconds if latency_s is None else float(latency_s))
                     if due <= fr.stamp:
                         _apply(cl, jr, on_registration)
                     else:

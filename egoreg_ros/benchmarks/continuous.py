@@ -2,7 +2,8 @@
 
 Per scene, condition (day, night) and method: the whole stream goes through
 :func:`~egoreg_ros.registration.register_frames_tracked` (front end, tracker, gates; one
-registration in flight, taking effect after its measured time, as the node at 1x) and is
+registration in flight, taking effect after its measured CPU time, as the node at 1x on an
+idle machine) and is
 scored against the ground truth (:mod:`egoreg_ros.eval.continuous`): frames with a pose after
 the first one, registered / tracked errors, poses more than 1 m and 5 m off, position NEES,
 the camera-thread time per frame (front end + tracking + gates), and the cold start: the
@@ -37,7 +38,7 @@ def register(sub) -> None:
     p.add_argument("--conditions", default="day,night", help="day,night (default both)")
     p.add_argument("--work", default="bench-work", help="maps and poses go here (reused)")
     p.add_argument("--latency", type=float, default=None,
-                   help="fixed registration latency in stream seconds (default: the measured time)")
+                   help="fixed registration latency in stream seconds (default: each registration's CPU time)")
     p.add_argument("--xfeat-matcher", default="xfeat", choices=("xfeat", "xfeat_lg"),
                    help="matcher that triangulates the map's XFeat points (default: xfeat, mutual NN)")
     p.add_argument("--fps", type=float, default=0.0, help="frame rate of image folders (default: 30, video: 10)")
@@ -195,7 +196,7 @@ def _registration_stats(regs, gt, rows) -> dict:
     first = next((r for r in rows if r.registered), None)
     first_err = float(np.linalg.norm(first.camera.center - gt[first.name].center)) \
         if first is not None and first.name in gt else float("nan")
-    times = [jr.seconds for jr in regs]
+    times = [jr.cpu_seconds for jr in regs]
     return {"verdicts": verdicts, "first_registration_error_m": err(ok[0]) if ok else float("nan"),
             "first_pose_error_m": first_err, "registrations": len(regs),
             "false_registrations_5m": int(sum(err(jr) > 5.0 for jr in ok)),

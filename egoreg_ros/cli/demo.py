@@ -5,8 +5,8 @@ collection (``egoreg map build``, SIFT and XFeat, intrinsics fixed, aligned to t
 truth), then runs the continuous localizer the node runs (pruning, KLT window, registration,
 tracking between registrations, gates) on one egocentric walk by day (``sift`` and the
 paper's full method ``sp_temp``) and by night (``xfeat``, the method that holds at night,
-beside ``sp_temp``), as a 30 Hz camera stream whose registrations take effect when they
-finish. It prints per run the frames with a pose, where the poses came from and their errors
+beside ``sp_temp``), as a 30 Hz camera stream whose registrations take effect after their
+CPU time (as in the node on an idle machine). It prints per run the frames with a pose, where the poses came from and their errors
 against the ground truth, and writes a top-view plot of the ground-truth path with the
 registered and the tracked poses (``top_view.png``). Everything goes under --out; a second
 run reuses the data and the map.
@@ -102,8 +102,8 @@ def run(args) -> int:
     seq = sorted(p for p in (data / "sequences").iterdir() if p.is_dir())[0]
     gt = read_cameras_csv(seq / "cameras.csv")
     in_view = registrable_frames(seq)
-    print(f"[3/4] continuous localization of walk {seq.name} ({len(gt)} frames at 30 Hz, registrations take effect "
-          "when they finish, as in the node)", flush=True)
+    print(f"[3/4] continuous localization of walk {seq.name} ({len(gt)} frames at 30 Hz; a registration takes effect "
+          "after its CPU time, as in the node)", flush=True)
     results, rows_eval, rows_in_view, runs = [], [], [], {}
     for cond, methods in plan.items():
         folder = seq / ("images" if cond == "day" else "images_night")

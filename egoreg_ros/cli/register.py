@@ -33,7 +33,7 @@ def register(sub) -> None:
                         "(registered, tracked, gated, lost, pruned); implies a sequence")
     p.add_argument("--track-latency", type=float, default=None, metavar="S",
                    help="with --track: stream seconds between a registration's frame and the frame it takes "
-                        "effect at (default: the measured registration time, as in the node at 1x)")
+                        "effect at (default: the registration's measured CPU time, as in the node at 1x on an idle machine)")
     p.add_argument("--config", help="parameters YAML (config/localizer.yaml format); flags override it")
     p.add_argument("--out", required=True, help="output poses.csv")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")

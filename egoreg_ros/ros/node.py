@@ -544,14 +544,15 @@ class LocalizerNode(Node):
                                          base_from_camera), frame_id)
 
     def _publish_msg(self, msg, frame_id: str = "") -> None:
-        """~/pose, the path that follows it (the path, up to path_max_length poses, goes out at
-        most PATH_PERIOD_S apart: at camera rate it would cost the callback milliseconds), TF."""
+        """~/pose, the path that follows it (the path, up to path_max_length poses, goes out with
+        every pose, or with tracking at most PATH_PERIOD_S apart: at camera rate it would cost the
+        callback milliseconds), TF."""
         cfg = self.config
         self.pose_pub.publish(msg)
         with self._path_lock:
             self._path.append(pose_stamped(msg))
             now = time.monotonic()
-            if now - self._path_published >= PATH_PERIOD_S:
+            if not self.config.track or now - self._path_published >= PATH_PERIOD_S:
                 self._path_published = now
                 self.path_pub.publish(self._path_msg(msg.header))
         if self._tf_pub is not None and cfg.publish_tf:
