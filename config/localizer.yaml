@@ -117,9 +117,8 @@
     compressed: false
     # sensor_msgs/CameraInfo topic (relative, as image_topic).
     camera_info_topic: "camera/camera_info"
-    # Subscribe to images with reliable QoS instead of sensor-data (best effort): no loss of large
-    # raw images (> 0.5 MB) from reliable publishers such as ros2 bag play, but no match with
-    # best-effort camera drivers.
+    # Subscribe to images with reliable QoS instead of best effort (which matches both reliable and
+    # best-effort publishers; a reliable subscription does not match best-effort camera drivers).
     image_reliable: false
     # frame_id of published poses (the map's frame).
     map_frame_id: "map"

@@ -102,9 +102,9 @@ class LocalizerConfig:
                           "instead of raw images.", cli=False)
     camera_info_topic: str = _f("camera/camera_info", "sensor_msgs/CameraInfo topic (relative, as image_topic).",
                                 cli=False)
-    image_reliable: bool = _f(False, "Subscribe to images with reliable QoS instead of sensor-data (best effort): "
-                              "no loss of large raw images (> 0.5 MB) from reliable publishers such as "
-                              "ros2 bag play, but no match with best-effort camera drivers.", cli=False)
+    image_reliable: bool = _f(False, "Subscribe to images with reliable QoS instead of best effort (which matches "
+                              "both reliable and best-effort publishers; a reliable subscription does not "
+                              "match best-effort camera drivers).", cli=False)
     map_frame_id: str = _f("map", "frame_id of published poses (the map's frame).", cli=False)
     max_registration_rate: float = _f(10.0, "Upper bound on registrations per second (Hz; 0: no limit).",
                                        cli=False, range=(0.0, 1000.0))
@@ -137,8 +137,9 @@ class LocalizerConfig:
     def validate(self) -> "LocalizerConfig":
         for f in fields(self):
             lo_hi = f.metadata.get("range")
-            if lo_hi is not None and not (lo_hi[0] <= getattr(self, f.name) <= lo_hi[1]):
-                raise ValueError(f"{f.name} must be in [{lo_hi[0]}, {lo_hi[1]}], got {getattr(self, f.name)!r}")
+            v = getattr(self, f.name)
+            if lo_hi is not None and not (isinstance(v, (int, float)) and lo_hi[0] <= v <= lo_hi[1]):
+                raise ValueError(f"{f.name} must be in [{lo_hi[0]}, {lo_hi[1]}], got {v!r}")
         b = self.base_to_camera
         if len(b) != 7 or not all(math.isfinite(v) for v in b) or not 0.5 < math.sqrt(sum(v * v for v in b[3:])) < 2:
             raise ValueError(f"base_to_camera must be [x, y, z, qx, qy, qz, qw] with a unit quaternion, got {list(b)}")

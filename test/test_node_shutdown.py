@@ -5,6 +5,7 @@ Before the fix, glog (loaded with pycolmap) handled SIGTERM: ``*** SIGTERM recei
 stack trace and exit status 143 (see ``egoreg_ros.ros.node.load_native_libraries``)."""
 from __future__ import annotations
 
+import contextlib
 import signal
 
 import pytest
@@ -23,17 +24,31 @@ def day_bag(synthetic_scene, tmp_path_factory):
                      cameras=read_cameras_csv(seq / "cameras.csv"), encoding="mono8").path
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
-def test_real_pipeline_stops_cleanly(sig, day_bag, synthetic_xfeat_map):
+@contextlib.contextmanager
+def _real_node(params: dict):
+    """The real node and a collector on a fresh domain; the bag player (set ``procs["play"]``) and the
+    node are stopped and removed at the end."""
     domain = H.allocate_domain_id()
     collector = H.PoseCollector(domain)
-    node = H.start_node(domain, {"map_path": str(synthetic_xfeat_map), "method": "xfeat",
-                                 "max_registration_rate": 0.0})
-    play = None
+    node = H.start_node(domain, params)
+    procs = {"domain": domain, "collector": collector, "node": node, "play": None}
     try:
         assert collector.wait_for(lambda c: c.pose_publishers() > 0 or node.poll() is not None, 90), node.log()
         assert node.poll() is None, node.log()
-        play = H.start_bag_play(domain, day_bag, rate=0.5)
+        yield procs
+    finally:
+        collector.close()
+        node.close()
+        if procs["play"] is not None:
+            procs["play"].stop(signal.SIGINT)
+            procs["play"].close()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_real_pipeline_stops_cleanly(sig, day_bag, synthetic_xfeat_map):
+    with _real_node({"map_path": str(synthetic_xfeat_map), "method": "xfeat", "max_registration_rate": 0.0}) as p:
+        collector, node = p["collector"], p["node"]
+        p["play"] = H.start_bag_play(p["domain"], day_bag, rate=0.5)
         # stop once registrations have run (pycolmap and torch at work), frames still arriving
         def registered(c):
             return bool(c.diagnostics) and int(c.diagnostics[-1].values.get("registrations", "0")) >= 1
@@ -43,12 +58,6 @@ def test_real_pipeline_stops_cleanly(sig, day_bag, synthetic_xfeat_map):
         assert rc == 0, log
         assert "SIGTERM received" not in log and "*** Aborted" not in log and "Check failure" not in log, log
         assert "Traceback" not in log, log
-    finally:
-        collector.close()
-        node.close()
-        if play is not None:
-            play.stop(signal.SIGINT)
-            play.close()
 
 
 def test_map_replaced_and_reloaded_during_a_replay_gives_no_mixed_pose(day_bag, synthetic_map, tmp_path):
@@ -64,14 +73,9 @@ def test_map_replaced_and_reloaded_during_a_replay_gives_no_mixed_pose(day_bag, 
 
     served = tmp_path / "map"
     shutil.copytree(synthetic_map, served)
-    domain = H.allocate_domain_id()
-    collector = H.PoseCollector(domain)
-    node = H.start_node(domain, {"map_path": str(served), "method": "sift", "max_registration_rate": 0.0})
-    play = None
-    try:
-        assert collector.wait_for(lambda c: c.pose_publishers() > 0 or node.poll() is not None, 90), node.log()
-        assert node.poll() is None, node.log()
-        play = H.start_bag_play(domain, day_bag, rate=0.25)
+    with _real_node({"map_path": str(served), "method": "sift", "max_registration_rate": 0.0}) as p:
+        collector, node = p["collector"], p["node"]
+        play = p["play"] = H.start_bag_play(p["domain"], day_bag, rate=0.25)
         assert collector.wait_for(lambda c: len(c.poses) >= 1, 90), node.log()
         other = Scene(seed=7, n_points=600, n_db=4).write_map(tmp_path / "other")
         shutil.rmtree(served)
@@ -89,12 +93,6 @@ def test_map_replaced_and_reloaded_during_a_replay_gives_no_mixed_pose(day_bag, 
         assert rc == 0 and "Traceback" not in log, log
         with collector.lock:
             poses, gt = list(collector.poses), dict(collector.ground_truth)
-        err = H.match_ground_truth(poses, gt)
-        assert err["unmatched"] == 0 and len(err["position_m"]) >= 1
-        assert err["position_m"].max() < 0.5, err          # measured worst by day 0.04 m: no mixed-map pose
-    finally:
-        collector.close()
-        node.close()
-        if play is not None:
-            play.stop(signal.SIGINT)
-            play.close()
+    err = H.match_ground_truth(poses, gt)
+    assert err["unmatched"] == 0 and len(err["position_m"]) >= 1
+    assert err["position_m"].max() < 0.5, err          # measured worst by day 0.04 m: no mixed-map pose

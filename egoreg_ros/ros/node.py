@@ -158,6 +158,13 @@ class LocalizerNode(Node):
         super().__init__(node_name, **kwargs)
         self._closing = False
         self._log_handler = self._forward_python_logging()
+        try:
+            self._set_up(localizer_factory, frontend_factory)
+        except BaseException:       # no map, bad parameter: leave the process's logging as it was
+            self._restore_python_logging()
+            raise
+
+    def _set_up(self, localizer_factory, frontend_factory) -> None:
         self.config = self._declare_config()
         cfg = self.config
         self.status = LocalizerStatus()
@@ -260,6 +267,11 @@ class LocalizerNode(Node):
         pkg.setLevel(logging.DEBUG if self.get_logger().get_effective_level() <= 10 else logging.INFO)
         pkg.propagate = False
         return handler
+
+    def _restore_python_logging(self) -> None:
+        pkg = logging.getLogger("egoreg_ros")
+        pkg.removeHandler(self._log_handler)
+        pkg.propagate = True
 
     def _create_publishers(self) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
@@ -598,9 +610,7 @@ class LocalizerNode(Node):
             self.get_logger().info("stopping: waiting for the registration in flight (its result is dropped)")
         if not self.worker.stop(timeout=30.0):
             self.get_logger().error("registration worker did not stop within 30 s")
-        pkg = logging.getLogger("egoreg_ros")
-        pkg.removeHandler(self._log_handler)
-        pkg.propagate = True
+        self._restore_python_logging()
         self.destroy_node()
 
 
