@@ -182,7 +182,6 @@ class LocalizerNode(Node):
         self._make_continuous()
         self._inflight_epoch = 0           # the epoch the worker's current registration started in
         self._map_lock = threading.Lock()  # the background map load's state
-        self._map_loading: LocalizerConfig | None = None
         self._map_pending: LocalizerConfig | None = None
         self._map_thread: threading.Thread | None = None
         self.map_generation = 1
@@ -317,8 +316,9 @@ class LocalizerNode(Node):
                 self.get_logger().warning("publish_tf/odom_frame_id: tf2_msgs is not installed, nothing is "
                                           "published on /tf (install ros-jazzy-tf2-msgs)")
                 return
-            self._tf_pub = self.create_publisher(TFMessage, "/tf", QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
-            self.create_subscription(TFMessage, "/tf", self._on_tf, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+            tf_qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+            self._tf_pub = self.create_publisher(TFMessage, "/tf", tf_qos)
+            self.create_subscription(TFMessage, "/tf", self._on_tf, tf_qos)
 
     def _log_startup(self) -> None:
         cfg = self.config
@@ -463,7 +463,6 @@ class LocalizerNode(Node):
             if self._map_thread is not None and self._map_thread.is_alive():
                 self._map_pending = cfg
                 return
-            self._map_loading = cfg
             self.map_status = f"loading {cfg.map_path}"
             self._map_thread = threading.Thread(target=self._load_map, args=(cfg, why),
                                                 name="egoreg-map-load", daemon=True)
@@ -489,10 +488,8 @@ class LocalizerNode(Node):
             with self._map_lock:
                 self.map_status = status
                 if self._map_pending is None or self._closing:
-                    self._map_loading = None
                     return
                 cfg, self._map_pending, why = self._map_pending, None, "a later request"
-                self._map_loading = cfg
                 self.map_status = f"loading {cfg.map_path}"
 
     # ------------------------------------------------------------ worker side
@@ -510,7 +507,8 @@ class LocalizerNode(Node):
         if self._closing or not self.context.ok():
             return          # shutting down: the registration that was in flight is abandoned
         if self._inflight_epoch != self._epoch:
-            return          # registered against a map since swapped out, or before ~/reset: dropped
+            self.worker.count_dropped()    # registered against a map since swapped out, or before ~/reset
+            return
         try:
             self._handle_result(outcome)
         except Exception:

@@ -103,6 +103,11 @@ class RegistrationWorker:
             self.stats.dropped += 1
             return True
 
+    def count_dropped(self) -> None:
+        """Count a frame whose result the caller discards (stale after a map swap or a reset) as dropped."""
+        with self._cond:
+            self.stats.dropped += 1
+
     def stop(self, timeout: float = 10.0) -> bool:
         """Stop taking frames, let a running registration finish, join; True if the thread ended."""
         with self._cond:
