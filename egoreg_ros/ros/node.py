@@ -158,6 +158,13 @@ class LocalizerNode(Node):
         super().__init__(node_name, **kwargs)
         self._closing = False
         self._log_handler = self._forward_python_logging()
+        try:
+            self._set_up(localizer_factory, frontend_factory)
+        except BaseException:       # no map, bad parameter: leave the process's logging as it was
+            self._restore_python_logging()
+            raise
+
+    def _set_up(self, localizer_factory, frontend_factory) -> None:
         self.config = self._declare_config()
         cfg = self.config
         self.status = LocalizerStatus()
@@ -175,7 +182,6 @@ class LocalizerNode(Node):
         self._make_continuous()
         self._inflight_epoch = 0           # the epoch the worker's current registration started in
         self._map_lock = threading.Lock()  # the background map load's state
-        self._map_loading: LocalizerConfig | None = None
         self._map_pending: LocalizerConfig | None = None
         self._map_thread: threading.Thread | None = None
         self.map_generation = 1
@@ -261,6 +267,11 @@ class LocalizerNode(Node):
         pkg.propagate = False
         return handler
 
+    def _restore_python_logging(self) -> None:
+        pkg = logging.getLogger("egoreg_ros")
+        pkg.removeHandler(self._log_handler)
+        pkg.propagate = True
+
     def _create_publishers(self) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseWithCovarianceStamped
@@ -305,8 +316,9 @@ class LocalizerNode(Node):
                 self.get_logger().warning("publish_tf/odom_frame_id: tf2_msgs is not installed, nothing is "
                                           "published on /tf (install ros-jazzy-tf2-msgs)")
                 return
-            self._tf_pub = self.create_publisher(TFMessage, "/tf", QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
-            self.create_subscription(TFMessage, "/tf", self._on_tf, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+            tf_qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+            self._tf_pub = self.create_publisher(TFMessage, "/tf", tf_qos)
+            self.create_subscription(TFMessage, "/tf", self._on_tf, tf_qos)
 
     def _log_startup(self) -> None:
         cfg = self.config
@@ -451,7 +463,6 @@ class LocalizerNode(Node):
             if self._map_thread is not None and self._map_thread.is_alive():
                 self._map_pending = cfg
                 return
-            self._map_loading = cfg
             self.map_status = f"loading {cfg.map_path}"
             self._map_thread = threading.Thread(target=self._load_map, args=(cfg, why),
                                                 name="egoreg-map-load", daemon=True)
@@ -477,10 +488,8 @@ class LocalizerNode(Node):
             with self._map_lock:
                 self.map_status = status
                 if self._map_pending is None or self._closing:
-                    self._map_loading = None
                     return
                 cfg, self._map_pending, why = self._map_pending, None, "a later request"
-                self._map_loading = cfg
                 self.map_status = f"loading {cfg.map_path}"
 
     # ------------------------------------------------------------ worker side
@@ -498,7 +507,8 @@ class LocalizerNode(Node):
         if self._closing or not self.context.ok():
             return          # shutting down: the registration that was in flight is abandoned
         if self._inflight_epoch != self._epoch:
-            return          # registered against a map since swapped out, or before ~/reset: dropped
+            self.worker.count_dropped()    # registered against a map since swapped out, or before ~/reset
+            return
         try:
             self._handle_result(outcome)
         except Exception:
@@ -599,9 +609,7 @@ class LocalizerNode(Node):
             self.get_logger().info("stopping: waiting for the registration in flight (its result is dropped)")
         if not self.worker.stop(timeout=30.0):
             self.get_logger().error("registration worker did not stop within 30 s")
-        pkg = logging.getLogger("egoreg_ros")
-        pkg.removeHandler(self._log_handler)
-        pkg.propagate = True
+        self._restore_python_logging()
         self.destroy_node()
 
 
