@@ -33,11 +33,15 @@ The gates (:mod:`egoreg_ros.pose.gating`):
   ``max_head_speed_m_s`` / ``max_head_rate_deg_s`` over the frame interval (plus a small
   noise slack): a tracked pose beyond that is ``gated`` and tracking is declared lost.
 * **Cold start and recovery.** With no pose yet, a registration that passed the localizer's
-  chance test becomes a candidate and is published once a second independent registration
-  confirms it (``cold_start_confirm``; ``egoreg bench continuous`` measures the false starts
-  with and without). After tracking was lost, a registration within reach of the last
-  published pose during ``lost_recovery_s`` is accepted alone (recovery after a head turn);
-  later, the cold-start rule applies again.
+  chance test is *provisional*: it seeds tracking, but its tracked poses are not published
+  (``gated``) until a second, independent registration agrees with the tracked pose of its
+  own frame (or, when the provisional tracks died in between, lies within reach of the first
+  registration); then publishing starts (``cold_start_confirm``; ``egoreg bench continuous``
+  reports the first published pose's error against the first registration's, i.e. what
+  publishing it alone would have given). After tracking was lost, a registration within reach
+  of the last published pose during ``lost_recovery_s`` is accepted alone (recovery after a
+  head turn); later, the cold-start rule applies again. A registration whose inliers cannot be
+  carried to the current frame (their tracks died) is ``stale``, and still confirms the next one.
 
 Covariance: a tracked pose carries the tracking PnP's covariance (``(J^T J)^-1`` for unit
 noise, scaled by ``track_noise_px^2``) plus a random-walk drift term growing with the time
@@ -72,6 +76,7 @@ log = logging.getLogger(__name__)
 
 SOURCES = ("registered", "tracked", "gated", "lost", "pruned")
 ACCEPTED = ("accepted", "confirmed", "recovered", "cold_start")
+# "provisional": not published, but tracked until a second registration agrees with it
 
 
 @dataclass
@@ -94,7 +99,7 @@ class JobResult:
     result: object = None       # the localizer's PoseResult
     seconds: float = 0.0        # wall time
     cpu_seconds: float = 0.0    # this process's CPU time: the wall time with the cores to itself
-    verdict: str = ""           # accepted, confirmed, recovered, cold_start, gated, rejected, failed, stale
+    verdict: str = ""           # accepted, confirmed, recovered, cold_start; provisional, gated, rejected, failed, stale
     reason: str = ""
 
     @property
@@ -165,6 +170,8 @@ class ContinuousLocalizer:
         self._poses: OrderedDict = OrderedDict()    # seq -> WorldPose of the published poses (recent)
         self._candidate: WorldPose | None = None
         self._last_published: WorldPose | None = None
+        self._last_tracked: WorldPose | None = None   # published, or tracked provisionally
+        self._provisional = False      # tracking a cold-start registration that awaits confirmation
         self._last_lost_stamp: float | None = None
         self._last_registration_stamp: float | None = None
         self._last_db_names: list = []
@@ -196,10 +203,15 @@ class ContinuousLocalizer:
                 wp = world_pose(stamp, tp.qvec, tp.tvec, cov)
                 ok, why = True, ""
                 with self._lock:
-                    last = self._last_published
+                    last, provisional = self._last_tracked, self._provisional
                 if last is not None and not tp.reseeded:
                     ok, why = within_reach(last, wp, self.gate)
-                if ok:
+                if ok and provisional:
+                    # seeded by a registration that awaits its confirmation: tracked, not published
+                    out.source, out.reason = "gated", "tracking a registration that awaits a confirming one"
+                    with self._lock:
+                        self._remember(seq, wp, published=False)
+                elif ok:
                     out.source = "registered" if (tp.reseeded and kind == "register") else "tracked"
                     out.qvec, out.tvec, out.covariance = tp.qvec, tp.tvec, cov
                     out.covariance_unit = tp.covariance
@@ -231,11 +243,13 @@ class ContinuousLocalizer:
             cov = cov + np.diag(d)
         return cov
 
-    def _remember(self, seq: int, wp: WorldPose) -> None:
+    def _remember(self, seq: int, wp: WorldPose, published: bool = True) -> None:
         self._poses[seq] = wp
         while len(self._poses) > self.tracker.params.history_frames:
             self._poses.popitem(last=False)
-        self._last_published = wp
+        self._last_tracked = wp
+        if published:
+            self._last_published = wp
 
     def reset(self) -> None:
         """Forget the stream: window, pruner, tracking, candidates (a jump in a bag, ~/reset)."""
@@ -245,6 +259,8 @@ class ContinuousLocalizer:
             self._poses.clear()
             self._candidate = None
             self._last_published = None
+            self._last_tracked = None
+            self._provisional = False
             self._last_lost_stamp = None
             self._pending_kind = ""
         self._last_stamp = None
@@ -288,12 +304,20 @@ class ContinuousLocalizer:
         reg = world_pose(job.stamp, res.qvec, res.tvec, cov)
         with self._lock:
             jr.verdict, jr.reason = self._judge(jr.kind, job.seq, reg)
-        if jr.accepted and cfg.track:
-            if not self._seed(jr, replace=jr.verdict != "accepted"):
-                jr.verdict, jr.reason = "stale", "its frame left the tracking history before the result came"
+        if (jr.accepted or jr.verdict == "provisional") and cfg.track:
+            seeded = self._seed(jr, replace=jr.verdict != "accepted")
+            with self._lock:
+                if seeded:
+                    self._provisional = jr.verdict == "provisional"
+                elif jr.accepted:
+                    # not carried to the current frame (its tracks died, e.g. in a head turn): it
+                    # still confirms the next registration that lies within reach of it
+                    jr.verdict, jr.reason = "stale", "its inliers could not be tracked to the current frame"
+                    self._candidate = reg
         if jr.accepted:
             with self._lock:
                 self._candidate = None
+                self._provisional = False
                 self._last_registration_stamp = max(self._last_registration_stamp or -math.inf, job.stamp)
                 if jr.kind == "register":
                     self._last_db_names = list(res.retrieved)
@@ -314,8 +338,13 @@ class ContinuousLocalizer:
             return ("accepted", "") if ok else ("rejected", f"replenishment disagrees with tracking: {why}")
         if tracked is not None:
             ok, why = agrees(reg, tracked, gate)
+            if ok and self._provisional:
+                return "confirmed", "agrees with the tracked pose of the registration it confirms"
             if ok:
                 return "accepted", ""
+            if self._provisional:     # the provisional seed and this one disagree: track this one instead
+                self._candidate = reg
+                return "provisional", f"held back: disagrees with the unconfirmed registration ({why})"
             cand = self._candidate
             if cand is not None and cand.stamp != reg.stamp and self._confirms(cand, reg):
                 return "confirmed", f"two registrations agree against tracking ({why}): tracking jumps to them"
@@ -331,8 +360,9 @@ class ContinuousLocalizer:
         cand = self._candidate
         if cand is not None and cand.stamp != reg.stamp and self._confirms(cand, reg):
             return "confirmed", ""
+        # tracked from now on, published once a second registration agrees with the tracked pose
         self._candidate = reg
-        return "gated", "held back until a second registration confirms it (cold start)" if last is None \
+        return "provisional", "held back until a second registration confirms it (cold start)" if last is None \
             else "held back until a second registration confirms it (tracking was lost)"
 
     def _confirms(self, a: WorldPose, b: WorldPose) -> bool:

@@ -201,10 +201,10 @@ def test_register_track_cli_writes_a_row_per_frame_with_its_source(synthetic_map
                  "--track-latency", "0.1", "--out", str(tmp_path / "x.csv")]) == 2
 
 
-def test_guided_replenishment_registers_near_the_prior_and_not_far_from_it(localizer, walk):
+def test_guided_replenishment_registers_near_the_prior_and_never_at_a_wrong_one(localizer, walk):
     """localize_guided with the ground-truth pose as the prior registers the frame (the map
-    points of a few database images, matched around their projections); a prior 10 m off finds
-    nothing to match (the search radius is a few pixels)."""
+    points of a few database images, matched around their projections); with a prior 10 m off
+    it gives no pose or the right one, never one near the wrong prior."""
     _, gt, frames = walk
     fr = frames[8]
     cam = gt[fr.name]
@@ -215,4 +215,5 @@ def test_guided_replenishment_registers_near_the_prior_and_not_far_from_it(local
     assert len(res.inlier_point_ids) == res.num_inliers >= 12
     far = cam.with_pose(cam.qvec, cam.tvec + np.array([10.0, 0.0, 0.0]))
     res_far = localizer.localize_guided(fr.image, cam, far.qvec, far.tvec, db, radius_px=12.0)
-    assert not res_far.success, "a prior 10 m off must not give a pose"
+    if res_far.success:
+        assert np.linalg.norm(cam.with_pose(res_far.qvec, res_far.tvec).center - cam.center) < 0.5

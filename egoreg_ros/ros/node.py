@@ -526,7 +526,7 @@ class LocalizerNode(Node):
             if judged.accepted:
                 self.registration_pub.publish(pose_msg(res, outcome.frame.stamp_ns, self.config.map_frame_id,
                                                        self.config.keypoint_noise_px))
-            elif judged.verdict in ("gated", "rejected", "stale"):
+            elif judged.verdict in ("gated", "provisional", "rejected", "stale"):
                 self._warn("gate", f"registration of frame {outcome.frame.stamp_ns} {judged.verdict}: {judged.reason}")
         elif ok:
             self._publish_pose(res, outcome.frame.stamp_ns, outcome.frame.frame_id)

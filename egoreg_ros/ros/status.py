@@ -125,7 +125,7 @@ class LocalizerStatus:
                     ("frames_gated", self.sources["gated"]), ("frames_lost", self.sources["lost"]),
                     ("registrations_accepted", sum(v.get(k, 0) for k in ("accepted", "confirmed", "recovered",
                                                                           "cold_start"))),
-                    ("registrations_gated", v.get("gated", 0)),
+                    ("registrations_gated", v.get("gated", 0) + v.get("provisional", 0)),
                     ("registrations_rejected", v.get("rejected", 0) + v.get("stale", 0)),
                     ("tracking_latency_median_ms", f"{np.median(trk):.2f}" if trk.size else ""),
                     ("tracking_latency_p95_ms", f"{np.percentile(trk, 95):.2f}" if trk.size else ""),
