@@ -17,7 +17,8 @@ from .config import LocalizerConfig
 from .features import extractor_for_config
 from .map.format import LocalizationMap, MapError
 from .matchers import QueryFrame, matcher_for_config
-from .pose.chance import chance_inlier_ratio
+from .geometry import COLMAP_PIXEL_OFFSET
+from .pose.chance import chance_inlier_ratio, ransac_trials_for
 from .pose.pnp import estimate_absolute_pose
 from .frontend.window import track_strongest
 
@@ -43,6 +44,7 @@ class PoseResult:
     retrieved: list = field(default_factory=list)
     timings: dict = field(default_factory=dict)
     chance_inlier_ratio: float | None = None  # the permutation test's chance level, when it ran
+    verified: list = field(default_factory=list)  # retrieved images that passed verification (when it ran)
 
     @property
     def time_s(self) -> float:
@@ -100,7 +102,8 @@ class Localizer:
         t["retrieval"] = time.perf_counter() - t1
 
         t1 = time.perf_counter()
-        q_idx, p_ids, retrieved = [], [], []
+        q_idx, p_ids, retrieved, verified = [], [], [], []
+        t["verification"] = 0.0
         for i in top:
             db = self.map.db_image(int(i), self.kind)
             retrieved.append(db.name)
@@ -109,27 +112,40 @@ class Localizer:
                 continue
             pid = db.point3D_ids[m[:, 1]]
             ok = pid >= 0
+            if cfg.verify_min_inliers > 0:
+                t2 = time.perf_counter()
+                passed = verify_image_matches(feats.keypoints[m[ok, 0]], self.map.xyz(pid[ok]), camera,
+                                              cfg.verify_min_inliers, cfg.verify_min_inlier_ratio,
+                                              cfg.ransac_max_error_px, estimate_focal=not intrinsics_known)
+                t["verification"] += time.perf_counter() - t2
+                if not passed:
+                    continue
+                verified.append(db.name)
             q_idx.append(m[ok, 0])
             p_ids.append(pid[ok])
-        t["matching"] = time.perf_counter() - t1
+        t["matching"] = time.perf_counter() - t1 - t["verification"]
         if not q_idx:
-            return PoseResult(False, "no 2D-3D matches", retrieved=retrieved, timings=_total(t, t0))
+            why = ("no 2D-3D matches" if cfg.verify_min_inliers <= 0 else
+                   f"no retrieved image passed verification (>= {cfg.verify_min_inliers} PnP inliers"
+                   + (f", inlier ratio >= {cfg.verify_min_inlier_ratio:g}" if cfg.verify_min_inlier_ratio else "")
+                   + f", of {len(retrieved)} images)")
+            return PoseResult(False, why, retrieved=retrieved, timings=_total(t, t0), verified=verified)
         pairs = np.unique(np.stack([np.concatenate(q_idx), np.concatenate(p_ids)], axis=1), axis=0)
         n_matches = len(pairs)
         if n_matches < max(4, cfg.min_inliers):
             return PoseResult(False, f"too few 2D-3D matches ({n_matches} < {max(4, cfg.min_inliers)})",
-                              num_matches=n_matches, retrieved=retrieved, timings=_total(t, t0))
+                              num_matches=n_matches, retrieved=retrieved, timings=_total(t, t0), verified=verified)
         t1 = time.perf_counter()
         est = estimate_absolute_pose(feats.keypoints[pairs[:, 0]], self.map.xyz(pairs[:, 1]), camera,
                                      max_error_px=cfg.ransac_max_error_px, estimate_focal=not intrinsics_known)
         t["pose"] = time.perf_counter() - t1
         if est is None:
             return PoseResult(False, "PnP RANSAC found no pose", num_matches=n_matches,
-                              retrieved=retrieved, timings=_total(t, t0))
+                              retrieved=retrieved, timings=_total(t, t0), verified=verified)
         if est.num_inliers < cfg.min_inliers:
             return PoseResult(False, f"too few inliers ({est.num_inliers} < {cfg.min_inliers})",
                               num_inliers=est.num_inliers, num_matches=n_matches, retrieved=retrieved,
-                              timings=_total(t, t0))
+                              timings=_total(t, t0), verified=verified)
         chance = None
         if cfg.chance_margin > 0:
             t1 = time.perf_counter()
@@ -141,9 +157,44 @@ class Localizer:
                 return PoseResult(False, f"not above chance (inlier ratio {ratio:.3f} < {cfg.chance_margin:g} x "
                                          f"{chance:.3f} of randomly re-paired matches)",
                                   num_inliers=est.num_inliers, num_matches=n_matches, retrieved=retrieved,
-                                  timings=_total(t, t0), chance_inlier_ratio=chance)
+                                  timings=_total(t, t0), chance_inlier_ratio=chance, verified=verified)
         return PoseResult(True, "", est.qvec, est.tvec, est.covariance, est.num_inliers, n_matches,
-                          est.camera, retrieved, _total(t, t0), chance)
+                          est.camera, retrieved, _total(t, t0), chance, verified)
+
+
+def verify_image_matches(points2D: np.ndarray, points3D: np.ndarray, camera: CameraPose, min_inliers: int,
+                         min_inlier_ratio: float = 0.0, max_error_px: float = 8.0,
+                         estimate_focal: bool = False, seed: int = 0) -> bool:
+    """Do one database image's 2D-3D matches support a pose on their own?
+
+    PnP RANSAC (pycolmap P3P LO-RANSAC, no refinement) on these matches alone must find at
+    least ``min_inliers`` inliers, and at least ``min_inlier_ratio`` of the matches. RANSAC runs
+    only the trials that find a consensus of that size with its confidence
+    (``pose.ransac_trials_for``), so a hopeless image costs little. ``camera`` gives the query's
+    intrinsics (with ``estimate_focal`` its focal length is a guess, estimated in RANSAC)."""
+    import pycolmap
+    n = len(points2D)
+    if n < max(4, min_inliers):
+        return False
+    need = max(min_inlier_ratio, min_inliers / n)
+    est = pycolmap.AbsolutePoseEstimationOptions()
+    est.ransac.max_error = float(max_error_px)
+    est.ransac.random_seed = int(seed)
+    est.ransac.max_num_trials = ransac_trials_for(need)
+    est.ransac.min_num_trials = min(est.ransac.min_num_trials, est.ransac.max_num_trials)
+    est.ransac.min_inlier_ratio = float(np.clip(need, 1e-6, 1.0))
+    cam = camera.to_pycolmap()
+    if estimate_focal:
+        cam = pycolmap.Camera(model="SIMPLE_PINHOLE", width=cam.width, height=cam.height,
+                              params=[0.5 * (camera.fx + camera.fy), camera.cx + COLMAP_PIXEL_OFFSET,
+                                      camera.cy + COLMAP_PIXEL_OFFSET])
+        est.estimate_focal_length = True
+    res = pycolmap.estimate_absolute_pose(np.ascontiguousarray(points2D, np.float64) + COLMAP_PIXEL_OFFSET,
+                                          np.ascontiguousarray(points3D, np.float64), cam, est)
+    if res is None:
+        return False
+    k = int(np.count_nonzero(res["inlier_mask"]))
+    return k >= min_inliers and k >= min_inlier_ratio * n
 
 
 def _total(t: dict, t0: float) -> dict:

@@ -124,8 +124,10 @@ def test_sp_temp_needs_a_sequence_and_discards_untracked_keypoints():
     db = DbImage("db", fd, np.arange(len(fd)), image=db_img)
     with pytest.raises(SequenceRequiredError):
         m.match(QueryFrame(cur, f), db)
-    with pytest.raises(SequenceRequiredError):
-        m.match(QueryFrame(cur, f, tracks=Tracks(positions[:1], np.ones(len(f), bool))), db)
+    # a window of the current frame only (stream start, restart): no temporal term, i.e. sp
+    alone = m.match(QueryFrame(cur, f, tracks=Tracks(positions[:1], np.ones(len(f), bool))), db)
+    assert m.last_window == (0, len(f))
+    assert np.array_equal(alone, get_matcher("sp").match(QueryFrame(cur, f), db))
     valid = np.ones(len(f), bool)
     valid[::3] = False                                           # a third not tracked through
     pos = positions.copy()

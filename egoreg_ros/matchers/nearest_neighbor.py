@@ -7,13 +7,14 @@ from .base import DbImage, Matcher, QueryFrame, empty_matches
 
 
 def ratio_test_matches(desc_q: np.ndarray, desc_db: np.ndarray, ratio: float = 0.8,
-                       mutual: bool = False) -> np.ndarray:
-    """(M, 2) pairs (i, j): j is i's nearest neighbour in desc_db and d1 < ratio * d2.
+                       mutual: bool = False, return_ratios: bool = False):
+    """(M, 2) pairs (i, j): j is i's nearest neighbour in desc_db and d1 < ratio * d2
+    (and, with ``return_ratios``, each pair's d1 / d2).
 
     Descriptors are unit-norm rows, so squared distances come from one matrix product.
     """
     if len(desc_q) == 0 or len(desc_db) < 2:
-        return empty_matches()
+        return (empty_matches(), np.zeros(0)) if return_ratios else empty_matches()
     sim = desc_q @ desc_db.T                       # (p, q) cosine similarity
     rows = np.arange(len(desc_q))
     nn = np.argmax(sim, axis=1)
@@ -27,7 +28,12 @@ def ratio_test_matches(desc_q: np.ndarray, desc_db: np.ndarray, ratio: float = 0
     if mutual:
         keep &= back[nn] == rows
     i = rows[keep]
-    return np.stack([i, nn[keep]], axis=1).astype(np.int64)
+    pairs = np.stack([i, nn[keep]], axis=1).astype(np.int64)
+    if return_ratios:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = np.where(second[keep] > 0, np.sqrt(best[keep] / second[keep]), 0.0)
+        return pairs, r.astype(np.float64)
+    return pairs
 
 
 def mutual_nn_matches(desc_q: np.ndarray, desc_db: np.ndarray, min_sim: float = -1.0) -> np.ndarray:
@@ -55,4 +61,6 @@ class RatioTestMatcher(Matcher):
     default_conf = {"ratio": 0.8}
 
     def match(self, query: QueryFrame, db: DbImage) -> np.ndarray:
-        return ratio_test_matches(query.features.descriptors, db.features.descriptors, self.conf["ratio"])
+        pairs, self.last_ratios = ratio_test_matches(query.features.descriptors, db.features.descriptors,
+                                                     self.conf["ratio"], return_ratios=True)
+        return pairs

@@ -108,23 +108,30 @@ def ratio_filter(cost: np.ndarray, pairs: np.ndarray, ratio: float = 0.8) -> np.
     return pairs[keep]
 
 
-def assign(cost: np.ndarray, ratio: float = 0.8, k: int = 8) -> np.ndarray:
+def assign(cost: np.ndarray, ratio: float = 0.8, k: int = 8, return_ratios: bool = False):
     """Hungarian assignment on ``cost`` followed by the ratio test: (M, 2) int64 pairs.
 
     Same result as ``ratio_filter(cost, hungarian(cost, k), ratio)``, with the ratio test read
     off the candidate lists: a pair can only pass when its column is the row's nearest (else
     the ratio to that nearest one is >= 1), and then the closest other column is the row's
-    second.
+    second. With ``return_ratios`` also each kept pair's distance ratio (best / second): the
+    pairs of a stricter threshold r are exactly those with a ratio below r (the Hungarian step
+    does not depend on the threshold), so one run at ratio 1 gives every threshold's output.
     """
     cost = np.asarray(cost)
     p, q = cost.shape
+    none = (np.zeros((0, 2), np.int64), np.zeros(0)) if return_ratios else np.zeros((0, 2), np.int64)
     if p == 0 or q == 0:
-        return np.zeros((0, 2), np.int64)
+        return none
     cand = candidates(cost, k)
     pairs = hungarian_on_candidates(cand.rows, cand.cols, cand.costs, p, q)
     if len(pairs) == 0:
-        return pairs
+        return none
     i, j = pairs[:, 0], pairs[:, 1]
     d = cost[i, j]
     keep = (cand.nearest[i] == j) & np.isfinite(d) & (d < ratio * cand.second[i])
-    return pairs[keep]
+    if not return_ratios:
+        return pairs[keep]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(cand.second[i] > 0, d / cand.second[i], 0.0)
+    return pairs[keep], r[keep].astype(np.float64)

@@ -104,29 +104,73 @@ def knn_union(cost: np.ndarray, k: int, cost_t: np.ndarray | None = None) -> tup
     return key // q, key % q
 
 
+BANDWIDTH_RULES = ("nn", "median", "local")
+LOCAL_SCALING_K = 7         # "local": the kernel of an edge is sigma_i sigma_j, sigma = distance to the 7th candidate
+
+
+def _kernel_exponent(a: np.ndarray, b: np.ndarray, rule: str, scale: float) -> np.ndarray:
+    """(p, q) float32 ``||a_i - b_j||^2 / s^2`` under a bandwidth rule, ``s^2`` times ``scale``:
+
+    - ``nn``: s^2 = median over the rows of ``a`` of the squared distance to the nearest row of
+      ``b`` (one global bandwidth, scale-free);
+    - ``median``: s^2 = the median of all squared distances (the classic median heuristic);
+    - ``local``: self-tuning (Zelnik-Manor & Perona): s^2_ij = sigma_i sigma_j, sigma_i the
+      distance of i to its ``LOCAL_SCALING_K``-th nearest row of the other side.
+    """
+    d2 = squared_distances(a, b)
+    if rule == "nn":
+        s2 = nn_bandwidth(a, b)
+        d2 *= np.float32(1.0 / (s2 * scale))
+    elif rule == "median":
+        rows = np.linspace(0, len(a) - 1, min(len(a), 256)).round().astype(np.int64)
+        s2 = float(np.median(d2[rows]))
+        d2 *= np.float32(1.0 / ((s2 if s2 > 0 else 1.0) * scale))
+    elif rule == "local":
+        kq, kd = min(LOCAL_SCALING_K, d2.shape[1]) - 1, min(LOCAL_SCALING_K, d2.shape[0]) - 1
+        sq = np.sqrt(np.partition(d2, kq, axis=1)[:, kq])
+        sd = np.sqrt(np.partition(d2, kd, axis=0)[kd, :])
+        floor = max(float(np.median(sq)), 1e-12) * 1e-3
+        sq, sd = np.maximum(sq, floor), np.maximum(sd, floor)
+        d2 /= (np.float32(scale) * sq[:, None] * sd[None, :]).astype(np.float32)
+    else:
+        raise ValueError(f"unknown bandwidth rule {rule!r} ({', '.join(BANDWIDTH_RULES)})")
+    return d2
+
+
 def cross_affinity(desc_q: np.ndarray, desc_db: np.ndarray, k: int,
-                   ctx_q: np.ndarray | None = None, ctx_db: np.ndarray | None = None) -> sp.csr_matrix:
+                   ctx_q: np.ndarray | None = None, ctx_db: np.ndarray | None = None,
+                   scale: float = 1.0, ctx_scale: float = 1.0, rule: str = "nn",
+                   edge_min: float = EDGE_MIN, dense_max_nodes: int = 0) -> sp.csr_matrix:
     """Sparse (p, q) query-to-database weights: P (descriptors only) or P * R (with contexts).
 
     The weight of a candidate is ``exp(-(d_f^2 / s_f^2 + d_c^2 / s_c^2))``, the product of the
-    two Gaussian kernels; it is computed as one squared distance between the concatenated,
-    bandwidth-scaled vectors [f / s_f, c / s_c]. Candidates are the k-NN union under that same
-    exponent.
+    two Gaussian kernels, with the bandwidths of ``rule`` (``_kernel_exponent``) times
+    ``scale`` (P) and ``ctx_scale`` (R). Candidates are the k-NN union under that same
+    exponent, or every pair (the paper's sum over all pairs) when ``k <= 0`` or the graph has
+    at most ``dense_max_nodes`` nodes. Weights at or below ``edge_min`` are no edge.
     """
     p, q = len(desc_q), len(desc_db)
     if p == 0 or q == 0:
         return sp.csr_matrix((p, q), dtype=np.float64)
-    sf = np.float32(1.0 / np.sqrt(nn_bandwidth(desc_q, desc_db)))
-    u, v = [np.asarray(desc_q, np.float32) * sf], [np.asarray(desc_db, np.float32) * sf]
-    if ctx_q is not None:
-        sc = np.float32(1.0 / np.sqrt(nn_bandwidth(ctx_q, ctx_db)))
-        u.append(np.asarray(ctx_q, np.float32) * sc)
-        v.append(np.asarray(ctx_db, np.float32) * sc)
-    u, v = np.hstack(u), np.hstack(v)
-    expo = squared_distances(u, v)
-    r, c = knn_union(expo, k, squared_distances(v, u))
+    if rule == "nn" and ctx_q is not None:
+        # one distance product of the bandwidth-scaled, concatenated vectors [f / s_f, c / s_c]
+        sf = np.float32(1.0 / np.sqrt(nn_bandwidth(desc_q, desc_db) * scale))
+        sc = np.float32(1.0 / np.sqrt(nn_bandwidth(ctx_q, ctx_db) * ctx_scale))
+        u = np.hstack([np.asarray(desc_q, np.float32) * sf, np.asarray(ctx_q, np.float32) * sc])
+        v = np.hstack([np.asarray(desc_db, np.float32) * sf, np.asarray(ctx_db, np.float32) * sc])
+        expo, expo_t = squared_distances(u, v), (lambda: squared_distances(v, u))
+    else:
+        expo, expo_t = _kernel_exponent(desc_q, desc_db, rule, scale), (lambda: None)
+        if ctx_q is not None:
+            expo += _kernel_exponent(ctx_q, ctx_db, rule, ctx_scale)
+    if k <= 0 or (dense_max_nodes and p + q <= dense_max_nodes):
+        # dense: every pair whose weight survives the cut (exp(-x) > edge_min <=> x < -log edge_min)
+        cut = -np.log(edge_min) if edge_min > 0 else np.inf
+        r, c = np.nonzero(expo < cut)
+    else:
+        r, c = knn_union(expo, k, expo_t())
     w = np.exp(-expo[r, c].astype(np.float64))
-    keep = w > EDGE_MIN
+    keep = w > edge_min
     return sp.csr_matrix((w[keep], (r[keep], c[keep])), shape=(p, q))
 
 
@@ -157,26 +201,46 @@ def temporal_weights(positions: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.
 
     The deviation of every previous frame's pairwise distance from frame T's, squared and summed
     over the K frames; s_g^2 = max(median over the edges, K * TRACK_NOISE_PX^2).
+
+    Tracks may be partial (NaN from the frame where a keypoint was lost, when the matcher keeps
+    keypoints that do not track through the whole window): an edge whose two ends are both
+    tracked through n < K frames gets its sum over those frames times K / n; an edge with an
+    end tracked through no frame gets the weight of the median edge (nothing is known of its
+    stability). The bandwidth is set on the edges tracked through all K frames (all edges
+    when there are fewer than 8 of those).
     """
     positions = np.asarray(positions, np.float64)
     K = positions.shape[0] - 1
     if K < 1 or i.size == 0:
         return np.ones(i.shape, np.float64)
-    dist = np.linalg.norm(positions[:, i] - positions[:, j], axis=2)     # (K+1, e)
-    dev = np.sum((dist[1:] - dist[0][None]) ** 2, axis=0)
-    s2 = max(float(np.median(dev)), K * TRACK_NOISE_PX ** 2)
+    dist = np.linalg.norm(positions[:, i] - positions[:, j], axis=2)     # (K+1, e), NaN where lost
+    dev2 = (dist[1:] - dist[0][None]) ** 2
+    seen = np.isfinite(dev2)
+    n = seen.sum(axis=0)
+    dev = np.where(seen, dev2, 0.0).sum(axis=0)
+    full = n == K
+    partial = (n > 0) & ~full
+    dev[partial] *= K / n[partial]
+    ref = dev[full] if np.count_nonzero(full) >= 8 else dev[n > 0]
+    med = float(np.median(ref)) if ref.size else 0.0
+    s2 = max(med, K * TRACK_NOISE_PX ** 2)
+    dev[n == 0] = med
     return np.exp(-dev / s2)
 
 
-def within_query_affinity(xy: np.ndarray, k: int, track_positions: np.ndarray | None = None) -> sp.csr_matrix:
-    """Sparse symmetric (p, p) S (or S * G with track positions (K+1, p, 2))."""
+def within_query_affinity(xy: np.ndarray, k: int, track_positions: np.ndarray | None = None,
+                          weight: float = 1.0, scale: float = 1.0,
+                          edge_min: float = EDGE_MIN) -> sp.csr_matrix:
+    """Sparse symmetric (p, p) ``weight * S`` (or ``weight * S * G`` with track positions
+    (K+1, p, 2)); the spatial bandwidth s_s^2 is ``scale`` times the rule's."""
     xy = np.asarray(xy, np.float64)
     n = len(xy)
     i, j, s2 = spatial_edges(xy, k)
-    w = spatial_weights(xy, i, j, s2)
+    w = spatial_weights(xy, i, j, s2 * scale)
     if track_positions is not None:
         w = w * temporal_weights(track_positions, i, j)
-    keep = w > EDGE_MIN
+    w = w * weight
+    keep = w > edge_min
     W = sp.coo_matrix((w[keep], (i[keep], j[keep])), shape=(n, n))
     return (W + W.T).tocsr()
 

@@ -10,12 +10,14 @@ One class per variant of the paper's Tables 2 and 5, all sharing one implementat
 | ``sp_temp``| P * R                   | S * G (spatio-temporal, Eq. 7)|
 
 ``sp_temp`` needs ``QueryFrame.tracks`` (KLT tracks through the K+1 window): keypoints not
-tracked through the whole window are discarded, as in the paper; without tracks (or with
-tracks of the current frame only) it raises ``SequenceRequiredError``. When fewer than
-``min_tracked`` keypoints survive the whole window (at night KLT loses most tracks within two
-or three frames), the window is shortened to the longest prefix through which that many
-survive (at least one previous frame), logged, and ``last_window`` records (K used, keypoints
-kept).
+tracked through the whole window are discarded, as in the paper (or kept, ``keep_untracked``:
+the temporal term then only weights the graph); without tracks (no sequence) it raises
+``SequenceRequiredError``. When fewer than ``min_tracked`` keypoints survive the whole window
+(at night KLT loses most tracks within two or three frames), the window is shortened to the
+longest prefix through which that many survive; when not even the previous frame keeps that
+many (the stream's first frame, a window that restarted, a frame where tracking failed) the
+frame is matched without the temporal term (K = 0: ``sp``) rather than not at all. Both are
+logged, and ``last_window`` records (K used, keypoints kept).
 
 Feature-agnostic: everything is computed from ``Features.keypoints/scales/descriptors``; the
 ``features`` option ("sift" default, or "xfeat") only tells the pipeline which extractor to
@@ -39,7 +41,8 @@ import numpy as np
 
 from .assignment import assign, embedding_distances
 from ...features.context import ContextDescriptor
-from .laplacian import EIG_TOL, cross_affinity, joint_embedding, within_query_affinity
+from .laplacian import (BANDWIDTH_RULES, EDGE_MIN, EIG_TOL, cross_affinity, joint_embedding,
+                        within_query_affinity)
 from ..base import DbImage, Matcher, QueryFrame, SequenceRequiredError, empty_matches
 
 log = logging.getLogger(__name__)
@@ -49,13 +52,14 @@ METHODS = ("torki", "eq4", "sp", "sp_temp")
 
 def effective_window(positions: np.ndarray, min_tracked: int) -> tuple[int, np.ndarray]:
     """(K, valid): the longest window prefix through which at least ``min_tracked`` keypoints
-    are tracked (all K frames if enough survive; at least one previous frame), and the keypoints
-    tracked through it. ``positions`` (K+1, N, 2) is NaN where a track is lost."""
+    are tracked (all K frames if enough survive; K = 0 when not even the previous frame keeps
+    that many), and the keypoints tracked through it. ``positions`` (K+1, N, 2) is NaN where a
+    track is lost."""
     ok = np.all(np.isfinite(positions), axis=2)                  # (K+1, N)
     tracked = np.logical_and.accumulate(ok, axis=0)               # through frames 0..p
     counts = tracked.sum(axis=1)
     K = positions.shape[0] - 1
-    while K > 1 and counts[K] < min_tracked:
+    while K > 0 and counts[K] < min_tracked:
         K -= 1
     return K, tracked[K]
 
@@ -78,14 +82,23 @@ class EmbeddingMatcher(Matcher):
         "embedding_dim": 60,           # paper: 60
         "context_roi_scale": 1.0,      # RoI side = 24 x scale x keypoint scale (paper: 1)
         "context_reg": 1e-2,           # covariance regulariser, relative to trace / d
-        "k_cross": 8,                  # query-database candidates per keypoint (k-NN union)
+        "k_cross": 8,                  # query-database candidates per keypoint (k-NN union; 0: all pairs)
+        "dense_max_nodes": 0,          # graphs of at most this many nodes use all pairs (0: never)
+        "edge_min": EDGE_MIN,          # the weight cut: weights at or below it are no edge
+        "kernel_rule": "nn",           # bandwidth rule of P and R (embedding.BANDWIDTH_RULES)
+        "kernel_scale": 1.0,           # s_f^2 of P times this (< 1: narrower)
+        "context_kernel_scale": 1.0,   # s_c^2 of R times this
         "k_spatial": 8,                # spatial neighbours per query keypoint
+        "spatial_weight": 1.0,         # the within-frame term S (x G) times this (paper: 1, uniform)
+        "spatial_scale": 1.0,          # s_s^2 of S times this
         "assignment_candidates": 4,    # embedding neighbours per query keypoint in the Hungarian
         "max_query_keypoints": 1024,   # graph size per side (0: all); sets the time per image
         "max_db_keypoints": 1024,
         "eig_tol": EIG_TOL,            # ARPACK relative residual tolerance
         "window_length": 0,            # K used of the given tracks (0: all of them)
         "min_tracked": 64,             # shorten the window until this many keypoints survive it
+        "keep_untracked": False,       # True: keypoints that do not track through the window stay
+                                       # (G from the frames they were tracked through); paper: dropped
     }
 
     def __init__(self, **conf):
@@ -93,11 +106,16 @@ class EmbeddingMatcher(Matcher):
         if self.conf["features"] not in ("sift", "xfeat"):
             raise ValueError(f"unknown features {self.conf['features']!r} (sift or xfeat)")
         self.feature_kind = self.conf["features"]
+        if self.conf["kernel_rule"] not in BANDWIDTH_RULES:
+            raise ValueError(f"unknown kernel_rule {self.conf['kernel_rule']!r} ({', '.join(BANDWIDTH_RULES)})")
+        if min(self.conf["kernel_scale"], self.conf["context_kernel_scale"], self.conf["spatial_scale"]) <= 0:
+            raise ValueError("kernel_scale, context_kernel_scale and spatial_scale must be > 0")
         self._context = (ContextDescriptor(self.conf["context_roi_scale"], self.conf["context_reg"])
                          if self.use_context else None)
         # seconds spent per stage since construction (read by `egoreg bench speed`)
         self.timings: dict[str, float] = defaultdict(float)
         self.last_window: tuple[int, int] | None = None
+        self.last_ratios = np.zeros(0)   # distance ratio (best / second) of each pair of the last match
 
     def _tick(self, stage: str, t0: float) -> float:
         t1 = time.perf_counter()
@@ -133,8 +151,10 @@ class EmbeddingMatcher(Matcher):
     # ------------------------------------------------------------ per-frame work
     def _query_side(self, query: QueryFrame) -> dict:
         """Selected query keypoints, their contexts and the within-frame graph (cached)."""
-        key = (self.name, self.context_key, self.conf["k_spatial"], self.conf["max_query_keypoints"],
-               self.conf["window_length"], self.conf["min_tracked"], self.conf["context_reg"])
+        c = self.conf
+        key = (self.name, self.context_key, c["k_spatial"], c["max_query_keypoints"], c["window_length"],
+               c["min_tracked"], c["context_reg"], c["keep_untracked"], c["spatial_weight"], c["spatial_scale"],
+               c["edge_min"])
         cached = query.cache.get(key)
         if cached is not None:
             return cached
@@ -143,35 +163,55 @@ class EmbeddingMatcher(Matcher):
         idx = np.arange(len(f))
         positions = None
         if self.use_temporal:
-            tr = query.tracks
-            if tr.length < 1:
-                raise SequenceRequiredError(f"method {self.name!r} needs at least one previous frame "
-                                            "in the window (the tracks hold only the current frame)")
-            if tr.positions.shape[1] != len(f) or tr.valid.shape[0] != len(f):
-                raise ValueError("tracks do not belong to the query features "
-                                 f"({tr.positions.shape[1]} tracks, {len(f)} keypoints)")
-            want = tr.length if not self.conf["window_length"] else min(tr.length, self.conf["window_length"])
-            K, valid = effective_window(tr.positions[:want + 1], self.conf["min_tracked"])
-            if K == tr.length:
-                valid &= np.asarray(tr.valid, bool)
-            if K < want:
-                log.info("%s: %d keypoints tracked through %d previous frame(s) (of %d requested)",
-                         self.name, int(valid.sum()), K, want)
-            self.last_window = (K, int(valid.sum()))
-            positions = tr.positions[:K + 1]
-            idx = idx[valid]
-        idx = _strongest(idx, f.scores, self.conf["max_query_keypoints"])
+            positions, keep = self._temporal_selection(query)
+            idx = idx[keep]
+        idx = _strongest(idx, f.scores, c["max_query_keypoints"])
         out = {"idx": idx}
         if self.use_context:
             out["ctx"] = self._context.compute(query.image, f.keypoints[idx], f.scales[idx])
             t = self._tick("query_context", t)
         if self.use_spatial:
             out["W_qq"] = within_query_affinity(
-                f.keypoints[idx], self.conf["k_spatial"],
-                positions[:, idx] if positions is not None else None)
+                f.keypoints[idx], c["k_spatial"], positions[:, idx] if positions is not None else None,
+                weight=c["spatial_weight"], scale=c["spatial_scale"], edge_min=c["edge_min"])
             t = self._tick("query_graph", t)
         query.cache[key] = out
         return out
+
+    def _temporal_selection(self, query: QueryFrame) -> tuple[np.ndarray | None, np.ndarray]:
+        """(track positions (K+1, N, 2) or None, keypoints kept (N,) bool) for the temporal term.
+
+        The window is shortened to the longest prefix through which ``min_tracked`` keypoints
+        survive (``effective_window``); when not even one previous frame keeps that many (a
+        window that just restarted, or a frame where tracking failed), the frame is matched
+        without the temporal term (K = 0, the spatial term only) instead of not at all. Keypoints
+        not tracked through the K frames used are dropped (the paper), unless ``keep_untracked``;
+        then every keypoint stays and G weights each edge by the frames its ends were tracked
+        through (``embedding.temporal_weights``)."""
+        f, tr = query.features, query.tracks
+        n = len(f)
+        if tr.positions.shape[1] != n or tr.valid.shape[0] != n:
+            raise ValueError("tracks do not belong to the query features "
+                             f"({tr.positions.shape[1]} tracks, {n} keypoints)")
+        want = tr.length if not self.conf["window_length"] else min(tr.length, self.conf["window_length"])
+        K, valid = effective_window(tr.positions[:want + 1], self.conf["min_tracked"]) if want >= 1 else (0, None)
+        if K == 0:
+            if want >= 1:
+                log.info("%s: fewer than %d keypoints tracked into the previous frame: no temporal term",
+                         self.name, self.conf["min_tracked"])
+            self.last_window = (0, n)
+            return None, np.ones(n, bool)
+        if K == tr.length:
+            valid &= np.asarray(tr.valid, bool)
+        if K < want:
+            log.info("%s: %d keypoints tracked through %d previous frame(s) (of %d requested)",
+                     self.name, int(valid.sum()), K, want)
+        positions = tr.positions[:K + 1]
+        if self.conf["keep_untracked"]:
+            self.last_window = (K, n)
+            return positions, np.ones(n, bool)
+        self.last_window = (K, int(valid.sum()))
+        return positions, valid
 
     def match(self, query: QueryFrame, db: DbImage) -> np.ndarray:
         self.check_query(query)
@@ -180,19 +220,24 @@ class EmbeddingMatcher(Matcher):
         qidx = qs["idx"]
         didx = np.flatnonzero(np.asarray(db.point3D_ids) >= 0)
         didx = _strongest(didx, db.features.scores, self.conf["max_db_keypoints"])
+        self.last_ratios = np.zeros(0)
         if len(qidx) < 2 or len(didx) < 2:
             return empty_matches()
         fq, fd = query.features.descriptors[qidx], db.features.descriptors[didx]
         ctx_q = ctx_d = None
         if self.use_context:
             ctx_q, ctx_d = qs["ctx"], self._db_context(db)[didx]
-        W_qd = cross_affinity(fq, fd, self.conf["k_cross"], ctx_q, ctx_d)
+        c = self.conf
+        W_qd = cross_affinity(fq, fd, c["k_cross"], ctx_q, ctx_d, scale=c["kernel_scale"],
+                              ctx_scale=c["context_kernel_scale"], rule=c["kernel_rule"], edge_min=c["edge_min"],
+                              dense_max_nodes=c["dense_max_nodes"])
         t = self._tick("affinity", t)
         emb = joint_embedding(W_qd, qs.get("W_qq"), self.conf["embedding_dim"], self.conf["eig_tol"])
         t = self._tick("eigen", t)
         cost = embedding_distances(emb.zq, emb.zd, emb.comp_q, emb.comp_d)
-        pairs = assign(cost, self.conf["ratio"], self.conf["assignment_candidates"])
+        pairs, ratios = assign(cost, self.conf["ratio"], self.conf["assignment_candidates"], return_ratios=True)
         self._tick("assignment", t)
+        self.last_ratios = ratios
         if len(pairs) == 0:
             return empty_matches()
         return np.stack([qidx[pairs[:, 0]], didx[pairs[:, 1]]], axis=1).astype(np.int64)
