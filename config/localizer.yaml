@@ -79,6 +79,9 @@ egoreg_localizer:
     # matches (bounds its RANSAC trials, as COLMAP's two-view verification does with 0.25); 0: the
     # inlier count only.
     verify_min_inlier_ratio: 0.0
+    # Per-image verification: pool only each verified image's PnP inliers (COLMAP keeps a verified
+    # pair's inlier matches); false: all its matches.
+    verify_inliers_only: false
     # PnP RANSAC reprojection threshold (pixels).
     ransac_max_error_px: 8.0
     # Permutation test: accept a pose only if its inlier ratio is at least this many times the ratio

@@ -9,12 +9,13 @@ import argparse
 from dataclasses import MISSING, asdict, dataclass, field, fields
 from pathlib import Path
 
+from .features import FEATURE_KINDS
+from .matchers import METHODS, feature_kind
+
 
 def _f(default, help: str, cli: bool = True, choices=None):
     return field(default=default, metadata={"help": help, "cli": cli, "choices": choices})
 
-
-METHODS = ("sift", "torki", "eq4", "sp", "sp_temp", "xfeat", "xfeat_lg")
 
 
 @dataclass
@@ -24,7 +25,7 @@ class LocalizerConfig:
     method: str = _f("sift", "Matcher: sift (baseline), torki, eq4, sp, sp_temp (the paper's full "
                      "method), xfeat, xfeat_lg.", choices=METHODS)
     features: str = _f("", "Feature family for the embedding variants (sift or xfeat); empty: the "
-                       "method's own (sift for the paper's variants).", choices=("", "sift", "xfeat"))
+                       "method's own (sift for the paper's variants).", choices=("",) + FEATURE_KINDS)
     # --- retrieval and matching
     retrieval_top_k: int = _f(25, "Number of database images retrieved per frame (paper: 25).")
     ratio: float = _f(0.8, "Lowe ratio-test threshold of the sift baseline.")
@@ -71,6 +72,8 @@ class LocalizerConfig:
     verify_min_inlier_ratio: float = _f(0.0, "Per-image verification: the image's PnP inliers must also be at "
                                         "least this fraction of its matches (bounds its RANSAC trials, as COLMAP's "
                                         "two-view verification does with 0.25); 0: the inlier count only.")
+    verify_inliers_only: bool = _f(False, "Per-image verification: pool only each verified image's PnP inliers "
+                                   "(COLMAP keeps a verified pair's inlier matches); false: all its matches.")
     ransac_max_error_px: float = _f(8.0, "PnP RANSAC reprojection threshold (pixels).")
     chance_margin: float = _f(2.0, "Permutation test: accept a pose only if its inlier ratio is at least this many "
                               "times the ratio RANSAC reaches on the same matches randomly re-paired "
@@ -113,7 +116,7 @@ class LocalizerConfig:
     def validate(self) -> "LocalizerConfig":
         if self.method not in METHODS:
             raise ValueError(f"unknown method {self.method!r}; choose from {', '.join(METHODS)}")
-        if self.features not in ("", "sift", "xfeat"):
+        if self.features not in ("",) + FEATURE_KINDS:
             raise ValueError(f"unknown features {self.features!r}")
         if self.graph_keypoints < 0:
             raise ValueError("graph_keypoints must be >= 0")
@@ -147,9 +150,7 @@ class LocalizerConfig:
     @property
     def feature_kind(self) -> str:
         """The feature family the method matches."""
-        if self.method in ("xfeat", "xfeat_lg"):
-            return "xfeat"
-        return self.features or "sift"
+        return feature_kind(self.method, self.features)
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -17,9 +17,9 @@ from .config import LocalizerConfig
 from .features import extractor_for_config
 from .map.format import LocalizationMap, MapError
 from .matchers import QueryFrame, matcher_for_config
-from .geometry import COLMAP_PIXEL_OFFSET
-from .pose.chance import chance_inlier_ratio, ransac_trials_for
+from .pose.chance import chance_inlier_ratio
 from .pose.pnp import estimate_absolute_pose
+from .pose.verification import verify_image_matches
 from .frontend.window import track_strongest
 
 log = logging.getLogger(__name__)
@@ -85,14 +85,10 @@ class Localizer:
             return PoseResult(False, f"too few keypoints ({len(feats)})", timings=_total(t, t0))
         tracks = None
         if self.matcher.needs_tracks and window is not None:
-            if len(window) < 2:
-                return PoseResult(False, f"method {cfg.method} waits for the KLT window: no previous frame yet "
-                                         "(stream start, or the window restarted)", timings=_total(t, t0))
+            # a window of the current frame only (stream start, restart) gives tracks of length 0:
+            # the temporal matcher then matches without its temporal term (matchers/embedding)
             t1 = time.perf_counter()
-            cap = int(self.matcher.conf.get("max_query_keypoints", 0) or 0)
-            if cap < int(self.matcher.conf.get("min_tracked", 0)):
-                cap = 0   # the matcher may shorten its window by survivor counts: track all
-            tracks = track_strongest(window, feats.keypoints, feats.scores, cap)
+            tracks = track_strongest(window, feats.keypoints, feats.scores, self.matcher.track_cap)
             t["tracking"] = time.perf_counter() - t1
         query = QueryFrame(image=image, features=feats, tracks=tracks, name=name)
         self.matcher.check_query(query)
@@ -102,28 +98,47 @@ class Localizer:
         t["retrieval"] = time.perf_counter() - t1
 
         t1 = time.perf_counter()
-        q_idx, p_ids, retrieved, verified = [], [], [], []
-        t["verification"] = 0.0
+        per_image, retrieved = [], []
         for i in top:
             db = self.map.db_image(int(i), self.kind)
             retrieved.append(db.name)
             m = self.matcher.match(query, db)
-            if len(m) == 0:
-                continue
             pid = db.point3D_ids[m[:, 1]]
             ok = pid >= 0
+            per_image.append(ImageMatches(db.name, m[ok, 0], pid[ok]))
+        t["matching"] = time.perf_counter() - t1
+        return self.pose_from_matches(feats.keypoints, per_image, camera, intrinsics_known, timings=t, t0=t0)
+
+    def pose_from_matches(self, keypoints: np.ndarray, per_image: list, camera: CameraPose,
+                          intrinsics_known: bool = True, config: LocalizerConfig | None = None,
+                          timings: dict | None = None, t0: float | None = None) -> PoseResult:
+        """The pose from each retrieved image's 2D-3D matches (``ImageMatches``, retrieval order):
+        per-image verification (``verify_min_inliers``; an image that fails contributes nothing),
+        pooling, PnP RANSAC, the inlier floor and the permutation test. ``config`` (default: the
+        localizer's) lets the study command re-decide cached matches under other settings."""
+        cfg = config or self.config
+        t = timings if timings is not None else {}
+        t0 = time.perf_counter() if t0 is None else t0
+        retrieved = [im.name for im in per_image]
+        q_idx, p_ids, verified = [], [], []
+        t1 = time.perf_counter()
+        for im in per_image:
+            if len(im.query_idx) == 0:
+                continue
+            q, pid = im.query_idx, im.point3D_ids
             if cfg.verify_min_inliers > 0:
-                t2 = time.perf_counter()
-                passed = verify_image_matches(feats.keypoints[m[ok, 0]], self.map.xyz(pid[ok]), camera,
-                                              cfg.verify_min_inliers, cfg.verify_min_inlier_ratio,
-                                              cfg.ransac_max_error_px, estimate_focal=not intrinsics_known)
-                t["verification"] += time.perf_counter() - t2
-                if not passed:
+                mask = verify_image_matches(keypoints[q], self.map.xyz(pid), camera, cfg.verify_min_inliers,
+                                            cfg.verify_min_inlier_ratio, cfg.ransac_max_error_px,
+                                            estimate_focal=not intrinsics_known)
+                if mask is None:
                     continue
-                verified.append(db.name)
-            q_idx.append(m[ok, 0])
-            p_ids.append(pid[ok])
-        t["matching"] = time.perf_counter() - t1 - t["verification"]
+                verified.append(im.name)
+                if cfg.verify_inliers_only:
+                    q, pid = q[mask], pid[mask]
+            q_idx.append(q)
+            p_ids.append(pid)
+        if cfg.verify_min_inliers > 0:
+            t["verification"] = time.perf_counter() - t1
         if not q_idx:
             why = ("no 2D-3D matches" if cfg.verify_min_inliers <= 0 else
                    f"no retrieved image passed verification (>= {cfg.verify_min_inliers} PnP inliers"
@@ -136,7 +151,7 @@ class Localizer:
             return PoseResult(False, f"too few 2D-3D matches ({n_matches} < {max(4, cfg.min_inliers)})",
                               num_matches=n_matches, retrieved=retrieved, timings=_total(t, t0), verified=verified)
         t1 = time.perf_counter()
-        est = estimate_absolute_pose(feats.keypoints[pairs[:, 0]], self.map.xyz(pairs[:, 1]), camera,
+        est = estimate_absolute_pose(keypoints[pairs[:, 0]], self.map.xyz(pairs[:, 1]), camera,
                                      max_error_px=cfg.ransac_max_error_px, estimate_focal=not intrinsics_known)
         t["pose"] = time.perf_counter() - t1
         if est is None:
@@ -150,7 +165,7 @@ class Localizer:
         if cfg.chance_margin > 0:
             t1 = time.perf_counter()
             ratio = est.num_inliers / n_matches
-            chance = chance_inlier_ratio(feats.keypoints[pairs[:, 0]], self.map.xyz(pairs[:, 1]), est.camera,
+            chance = chance_inlier_ratio(keypoints[pairs[:, 0]], self.map.xyz(pairs[:, 1]), est.camera,
                                          cfg.ransac_max_error_px, decide_at=ratio / cfg.chance_margin)
             t["chance_test"] = time.perf_counter() - t1
             if ratio < cfg.chance_margin * chance:
@@ -162,39 +177,13 @@ class Localizer:
                           est.camera, retrieved, _total(t, t0), chance, verified)
 
 
-def verify_image_matches(points2D: np.ndarray, points3D: np.ndarray, camera: CameraPose, min_inliers: int,
-                         min_inlier_ratio: float = 0.0, max_error_px: float = 8.0,
-                         estimate_focal: bool = False, seed: int = 0) -> bool:
-    """Do one database image's 2D-3D matches support a pose on their own?
-
-    PnP RANSAC (pycolmap P3P LO-RANSAC, no refinement) on these matches alone must find at
-    least ``min_inliers`` inliers, and at least ``min_inlier_ratio`` of the matches. RANSAC runs
-    only the trials that find a consensus of that size with its confidence
-    (``pose.ransac_trials_for``), so a hopeless image costs little. ``camera`` gives the query's
-    intrinsics (with ``estimate_focal`` its focal length is a guess, estimated in RANSAC)."""
-    import pycolmap
-    n = len(points2D)
-    if n < max(4, min_inliers):
-        return False
-    need = max(min_inlier_ratio, min_inliers / n)
-    est = pycolmap.AbsolutePoseEstimationOptions()
-    est.ransac.max_error = float(max_error_px)
-    est.ransac.random_seed = int(seed)
-    est.ransac.max_num_trials = ransac_trials_for(need)
-    est.ransac.min_num_trials = min(est.ransac.min_num_trials, est.ransac.max_num_trials)
-    est.ransac.min_inlier_ratio = float(np.clip(need, 1e-6, 1.0))
-    cam = camera.to_pycolmap()
-    if estimate_focal:
-        cam = pycolmap.Camera(model="SIMPLE_PINHOLE", width=cam.width, height=cam.height,
-                              params=[0.5 * (camera.fx + camera.fy), camera.cx + COLMAP_PIXEL_OFFSET,
-                                      camera.cy + COLMAP_PIXEL_OFFSET])
-        est.estimate_focal_length = True
-    res = pycolmap.estimate_absolute_pose(np.ascontiguousarray(points2D, np.float64) + COLMAP_PIXEL_OFFSET,
-                                          np.ascontiguousarray(points3D, np.float64), cam, est)
-    if res is None:
-        return False
-    k = int(np.count_nonzero(res["inlier_mask"]))
-    return k >= min_inliers and k >= min_inlier_ratio * n
+@dataclass
+class ImageMatches:
+    """One retrieved database image's 2D-3D matches: query keypoint indices and the 3D point ids
+    of the matched database keypoints (only those with a 3D point)."""
+    name: str
+    query_idx: np.ndarray
+    point3D_ids: np.ndarray
 
 
 def _total(t: dict, t0: float) -> dict:

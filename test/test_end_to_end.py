@@ -158,14 +158,15 @@ def test_retrieval_ranks_the_best_matching_photos_first(synthetic_map, walk_a):
     assert hits >= 0.7 * len(frames), (hits, len(frames))
 
 
-def test_sp_temp_on_a_sequence_waits_for_the_window_then_registers(synthetic_map, walk_a, tmp_path):
+def test_sp_temp_on_a_sequence_starts_without_the_window_then_registers(synthetic_map, walk_a, tmp_path):
     """The full method on a stream (its first 12 frames, steady walking): the first frame (no
-    previous frame yet) gets a row saying it waits for the window, never an exception; the
-    others register (measured: 11/11, median 0.012 m)."""
+    previous frame yet) is matched without the temporal term (the window is shortened to the
+    current frame, issue 13), never an exception; the frames register (measured before the
+    change: 11/11 of the frames after the first, median 0.012 m)."""
     names = sorted(p.name for p in (walk_a / "images").iterdir())[:12]
     (tmp_path / "first.txt").write_text("\n".join(names) + "\n")
     gt, rows = _register(synthetic_map, walk_a, "images", method="sp_temp", names_file=tmp_path / "first.txt")
     first = rows[names[0]]
-    assert not first.registered and "waits for the KLT window" in first.status
-    s = evaluate(gt, rows, names[1:]).stats()
-    assert s["registered"] >= 8 and s["median_pos_m"] < 0.05, s
+    assert first.registered, first.status                      # as sp (day synthetic: sp 18/18)
+    s = evaluate(gt, rows, names).stats()
+    assert s["registered"] >= 9 and s["median_pos_m"] < 0.05, s

@@ -33,18 +33,15 @@ from ..io.files import InputError, atomic_write_text
 from ..io.images import read_gray
 from ..eval.pairs import (PairScore, fundamental_8point, fundamental_from_cameras, inlier_mask, list_pairs,
     load_pair, oracle_count, random_inlier_ratio, score_matches)
-
-from ..matchers.embedding.matcher import METHODS as EMBEDDING
+from ..matchers import EMBEDDING_METHODS, FEATURE_KINDS, METHODS
 
 log = logging.getLogger(__name__)
-
-METHODS = ("sift",) + EMBEDDING + ("xfeat", "xfeat_lg")
 
 
 def parse_method(spec: str) -> tuple[str, str]:
     """``METHOD`` or ``METHOD@FEATURES`` (an embedding variant over another feature family)."""
     name, _, kind = spec.partition("@")
-    if name not in METHODS or (kind and (name not in EMBEDDING or kind not in ("sift", "xfeat"))):
+    if name not in METHODS or (kind and (name not in EMBEDDING_METHODS or kind not in FEATURE_KINDS)):
         raise ValueError(f"unknown method {spec!r}; choose from {', '.join(METHODS)} (embedding variants "
                          "also as METHOD@xfeat)")
     return name, kind

@@ -14,6 +14,7 @@ import json
 import logging
 import statistics
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from ..config import LocalizerConfig
@@ -41,7 +42,10 @@ def register(sub) -> None:
     LocalizerConfig.add_arguments(p, only={"retrieval_top_k", "ratio", "embedding_dim", "window_length",
                                            "min_inliers", "ransac_max_error_px", "features", "num_threads",
                                            "sift_max_keypoints", "xfeat_max_size", "xfeat_max_keypoints",
-                                           "context_roi_scale"})
+                                           "context_roi_scale", "embedding_ratio", "graph_keypoints",
+                                           "verify_min_inliers", "verify_min_inlier_ratio", "verify_inliers_only",
+                                           "kernel_rule", "kernel_scale", "context_kernel_scale", "graph_k",
+                                           "spatial_weight", "min_tracked", "keep_untracked", "lg_min_conf"})
     p.set_defaults(func=run)
 
 
@@ -51,25 +55,55 @@ def protocol_split(names: list[str], protocol: str) -> tuple[list[str], list[str
     return map_names, [n for n in names if n not in set(map_names)]
 
 
-def run(args) -> int:
+@dataclass
+class SceneMap:
+    """A scene's protocol split and its map (built once, reused between runs)."""
+    gt: dict              # name -> ground-truth CameraPose
+    map_names: list
+    queries: list
+    work: Path            # the scene's work folder (map_images.txt, queries.txt, poses)
+    map_dir: Path
+    lmap: object          # LocalizationMap
+
+
+def prepare_map(scene: Path, protocol: str, kinds: list, work_root: Path, rebuild: bool = False,
+                max_queries: int = 0) -> SceneMap:
+    """The protocol split of ``scene`` and its map with the feature families ``kinds`` (SIFT
+    first), built from the map images' daytime pictures unless a built one is in the work folder."""
     from ..io.cameras import read_cameras_csv
-    from ..eval.accuracy import evaluate, format_table
-    from ..io.files import InputError
     from ..io.images import list_images
-    from ..localizer import Localizer
     from ..map.build import MapBuildOptions, build_map
     from ..map.format import LocalizationMap
+
+    gt_path = scene / "cameras.csv"
+    gt = read_cameras_csv(gt_path)
+    names = list_images(scene / "images")
+    map_names, queries = protocol_split(names, protocol)
+    if max_queries:
+        queries = queries[:max_queries]
+    work = work_root / f"{scene.name}-{protocol}"
+    work.mkdir(parents=True, exist_ok=True)
+    (work / "map_images.txt").write_text("\n".join(map_names) + "\n")
+    (work / "queries.txt").write_text("\n".join(queries) + "\n")
+    map_dir = work / ("map-" + "-".join(kinds))
+    if rebuild or not (map_dir / "manifest.json").is_file():
+        log.info("building the map of %s from %d daytime images", scene.name, len(map_names))
+        single = len({(c.width, c.height, c.fx, c.fy, c.cx, c.cy) for c in gt.values()}) == 1
+        build_map(scene / "images", map_dir, names_file=work / "map_images.txt", cameras_csv=gt_path,
+                  align_csv=gt_path, options=MapBuildOptions(features=kinds, single_camera=single),
+                  overwrite=True)
+    return SceneMap(gt, map_names, queries, work, map_dir, LocalizationMap(map_dir))
+
+
+def run(args) -> int:
+    from ..eval.accuracy import evaluate, format_table
+    from ..io.files import InputError
+    from ..localizer import Localizer
     from ..io.poses import PoseLogWriter, read_poses_csv
     from ..registration import intrinsics_lookup, register_frames
     from ..io.sources import image_folder_frames
 
     scene = Path(args.scene)
-    gt_path = scene / "cameras.csv"
-    gt = read_cameras_csv(gt_path)
-    names = list_images(scene / "images")
-    map_names, queries = protocol_split(names, args.protocol)
-    if args.max_queries:
-        queries = queries[:args.max_queries]
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     conditions = [c.strip() for c in args.conditions.split(",") if c.strip()]
     for c in conditions:
@@ -77,22 +111,11 @@ def run(args) -> int:
             raise InputError(f"unknown condition {c!r}")
     cfgs = {m: LocalizerConfig.from_args(args, method=m, pruning_enabled=bool(args.pruning)) for m in methods}
     kinds = sorted({c.feature_kind for c in cfgs.values()} | {"sift"}, key=lambda k: k != "sift")
-
-    work = Path(args.work) / f"{scene.name}-{args.protocol}"
-    work.mkdir(parents=True, exist_ok=True)
-    (work / "map_images.txt").write_text("\n".join(map_names) + "\n")
-    (work / "queries.txt").write_text("\n".join(queries) + "\n")
-    map_dir = work / ("map-" + "-".join(kinds))
-    if args.rebuild or not (map_dir / "manifest.json").is_file():
-        log.info("building the map of %s from %d daytime images", scene.name, len(map_names))
-        single = len({(c.width, c.height, c.fx, c.fy, c.cx, c.cy) for c in gt.values()}) == 1
-        build_map(scene / "images", map_dir, names_file=work / "map_images.txt", cameras_csv=gt_path,
-                  align_csv=gt_path, options=MapBuildOptions(features=kinds, single_camera=single),
-                  overwrite=True)
-    lmap = LocalizationMap(map_dir)
+    sm = prepare_map(scene, args.protocol, kinds, Path(args.work), args.rebuild, args.max_queries)
+    gt, queries, work, lmap, map_dir = sm.gt, sm.queries, sm.work, sm.lmap, sm.map_dir
     st = lmap.manifest.get("stats", {})
     build_s = st.get("timings", {}).get("total_s", float("nan"))
-    print(f"{scene.name}: map of {st.get('registered_images')}/{len(map_names)} images, "
+    print(f"{scene.name}: map of {st.get('registered_images')}/{len(sm.map_names)} images, "
           f"{st.get('points3D')} points, built in {build_s:.1f} s; alignment "
           f"{json.dumps({k: round(v, 4) for k, v in (lmap.manifest.get('alignment') or {}).items()})}")
 

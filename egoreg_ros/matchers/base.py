@@ -69,6 +69,13 @@ class Matcher:
             raise ValueError(f"unknown options for matcher {self.name}: {sorted(unknown)}")
         self.conf = {**self.default_conf, **conf}
 
+    @property
+    def track_cap(self) -> int:
+        """For a matcher that uses tracks: it keeps at most this many of the strongest keypoints
+        that track through the window, so the caller may track only those
+        (``frontend.window.track_strongest``); 0: it may use any keypoint, track them all."""
+        return 0
+
     def db_extras(self, image: np.ndarray, features: Features) -> dict[str, np.ndarray]:
         """Per-keypoint arrays to precompute for a database image at map-build time."""
         return {}

@@ -27,6 +27,18 @@ class PoseEstimate:
         return int(self.inlier_mask.sum())
 
 
+def pycolmap_camera(camera: CameraPose, estimate_focal: bool = False):
+    """The pycolmap camera PnP starts from: ``camera`` itself, or with ``estimate_focal`` a
+    SIMPLE_PINHOLE at its mean focal length (a guess RANSAC estimates; principal point kept)."""
+    import pycolmap
+    cam = camera.to_pycolmap()
+    if not estimate_focal:
+        return cam
+    return pycolmap.Camera(model="SIMPLE_PINHOLE", width=cam.width, height=cam.height,
+                           params=[0.5 * (camera.fx + camera.fy), camera.cx + COLMAP_PIXEL_OFFSET,
+                                   camera.cy + COLMAP_PIXEL_OFFSET])
+
+
 def estimate_absolute_pose(points2D: np.ndarray, points3D: np.ndarray, camera: CameraPose,
                            max_error_px: float = 8.0, estimate_focal: bool = False,
                            seed: int | None = 0) -> PoseEstimate | None:
@@ -40,16 +52,13 @@ def estimate_absolute_pose(points2D: np.ndarray, points3D: np.ndarray, camera: C
     p3 = np.ascontiguousarray(points3D, np.float64).reshape(-1, 3)
     if len(p2) < 4:
         return None
-    cam = camera.to_pycolmap()
+    cam = pycolmap_camera(camera, estimate_focal)
     est = pycolmap.AbsolutePoseEstimationOptions()
     est.ransac.max_error = float(max_error_px)
     if seed is not None:
         est.ransac.random_seed = int(seed)
     ref = pycolmap.AbsolutePoseRefinementOptions()
     if estimate_focal:
-        cam = pycolmap.Camera(model="SIMPLE_PINHOLE", width=cam.width, height=cam.height,
-                              params=[0.5 * (camera.fx + camera.fy), camera.cx + COLMAP_PIXEL_OFFSET,
-                                      camera.cy + COLMAP_PIXEL_OFFSET])
         est.estimate_focal_length = True
         ref.refine_focal_length = True
     res = pycolmap.estimate_and_refine_absolute_pose(p2, p3, cam, est, ref, return_covariance=True)

@@ -40,6 +40,7 @@ from collections import defaultdict
 import numpy as np
 
 from .assignment import assign, embedding_distances
+from ...features import FEATURE_KINDS
 from ...features.context import ContextDescriptor
 from .laplacian import (BANDWIDTH_RULES, EDGE_MIN, EIG_TOL, cross_affinity, joint_embedding,
                         within_query_affinity)
@@ -47,7 +48,6 @@ from ..base import DbImage, Matcher, QueryFrame, SequenceRequiredError, empty_ma
 
 log = logging.getLogger(__name__)
 
-METHODS = ("torki", "eq4", "sp", "sp_temp")
 
 
 def effective_window(positions: np.ndarray, min_tracked: int) -> tuple[int, np.ndarray]:
@@ -103,8 +103,8 @@ class EmbeddingMatcher(Matcher):
 
     def __init__(self, **conf):
         super().__init__(**conf)
-        if self.conf["features"] not in ("sift", "xfeat"):
-            raise ValueError(f"unknown features {self.conf['features']!r} (sift or xfeat)")
+        if self.conf["features"] not in FEATURE_KINDS:
+            raise ValueError(f"unknown features {self.conf['features']!r} ({' or '.join(FEATURE_KINDS)})")
         self.feature_kind = self.conf["features"]
         if self.conf["kernel_rule"] not in BANDWIDTH_RULES:
             raise ValueError(f"unknown kernel_rule {self.conf['kernel_rule']!r} ({', '.join(BANDWIDTH_RULES)})")
@@ -116,6 +116,16 @@ class EmbeddingMatcher(Matcher):
         self.timings: dict[str, float] = defaultdict(float)
         self.last_window: tuple[int, int] | None = None
         self.last_ratios = np.zeros(0)   # distance ratio (best / second) of each pair of the last match
+
+    @property
+    def track_cap(self) -> int:
+        """The query graph cap, when the window's survivors are the keypoints used: 0 (track
+        every keypoint) when untracked ones are kept, or when the window is shortened by
+        survivor counts (``min_tracked``) above the cap, which need every keypoint tracked."""
+        cap = int(self.conf["max_query_keypoints"] or 0)
+        if not self.use_temporal or self.conf["keep_untracked"] or cap < int(self.conf["min_tracked"]):
+            return 0
+        return cap
 
     def _tick(self, stage: str, t0: float) -> float:
         t1 = time.perf_counter()
