@@ -96,9 +96,13 @@ egoreg_localizer:
     # Restart the KLT window after more than this many consecutive pruned frames (0: after any
     # pruned frame).
     window_max_gap: 15
-    # Restart the KLT window when fewer than this fraction of corners track from the previous
-    # accepted frame.
+    # A frame links to the KLT window when at least this fraction of corners track from the previous
+    # accepted frame; below it the window is shortened (or restarted, window_restart_link_fraction).
     window_min_link_fraction: 0.3
+    # Below window_min_link_fraction but at least this fraction linked: the window is shortened to
+    # the frame and the previous one instead of restarted (at most window_min_link_fraction; equal
+    # to it: no shortening).
+    window_restart_link_fraction: 0.15
     # Lucas-Kanade window side (pixels) of the KLT tracks.
     klt_win_size: 21
     # Lucas-Kanade pyramid levels above full resolution.

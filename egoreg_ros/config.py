@@ -85,8 +85,13 @@ class LocalizerConfig:
                                   "threshold (0.5 for the shipped one).")
     window_max_gap: int = _f(15, "Restart the KLT window after more than this many consecutive "
                              "pruned frames (0: after any pruned frame).")
-    window_min_link_fraction: float = _f(0.3, "Restart the KLT window when fewer than this fraction "
-                                         "of corners track from the previous accepted frame.")
+    window_min_link_fraction: float = _f(0.3, "A frame links to the KLT window when at least this fraction "
+                                         "of corners track from the previous accepted frame; below it the "
+                                         "window is shortened (or restarted, window_restart_link_fraction).")
+    window_restart_link_fraction: float = _f(0.15, "Below window_min_link_fraction but at least this fraction "
+                                             "linked: the window is shortened to the frame and the previous one "
+                                             "instead of restarted (at most window_min_link_fraction; equal to it: "
+                                             "no shortening).")
     klt_win_size: int = _f(21, "Lucas-Kanade window side (pixels) of the KLT tracks.")
     klt_max_level: int = _f(3, "Lucas-Kanade pyramid levels above full resolution.")
     klt_fb_max_error_px: float = _f(1.0, "Forward-backward KLT check: largest round-trip error (pixels).")
@@ -143,6 +148,8 @@ class LocalizerConfig:
             raise ValueError("pruning_threshold must be in [0, 1)")
         if self.window_max_gap < 0 or not (0.0 <= self.window_min_link_fraction <= 1.0):
             raise ValueError("window_max_gap must be >= 0 and window_min_link_fraction in [0, 1]")
+        if not 0.0 <= self.window_restart_link_fraction <= self.window_min_link_fraction:
+            raise ValueError("window_restart_link_fraction must be in [0, window_min_link_fraction]")
         if self.klt_win_size < 3 or self.klt_max_level < 0 or self.klt_fb_max_error_px <= 0:
             raise ValueError("klt_win_size must be >= 3, klt_max_level >= 0, klt_fb_max_error_px > 0")
         return self

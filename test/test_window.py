@@ -195,3 +195,41 @@ def test_link_check_sees_the_normalised_frames():
             assert len(win) == 4
     assert all(linked[True])
     assert not all(linked[False])
+
+
+def _partly_occluded(img, keep_cols: int, seed=7):
+    """The view with all but its ``keep_cols`` leftmost columns covered by another scene."""
+    out = texture(seed, *img.shape).copy()
+    out[:, :keep_cols] = img[:, :keep_cols]
+    return out
+
+
+def test_a_weak_link_shortens_the_window_instead_of_restarting_it():
+    """Issues 9 and 13: a frame whose link to the previous one is weak (few corners track, as
+    on dark night frames) keeps the previous frame (window of 2) rather than restarting;
+    an unrelated view still restarts. Without shortening (restart_link_fraction None) the
+    weak link restarts, the behaviour before."""
+    base = texture(0)
+    seq = [shifted(base, 2 * i, 0) for i in range(4)]
+    weak = _partly_occluded(shifted(base, 8, 0), keep_cols=90)      # ~1/5 of the view still there
+    for restart, expect in ((0.15, "shortened"), (None, "restarted")):
+        win = SlidingWindow(length=3, min_link_fraction=0.3, restart_link_fraction=restart)
+        assert [win.push(f) for f in seq] == [False, True, True, True] and len(win) == 4
+        linked = win.push(weak)
+        assert 0.15 < win.last_link_fraction < 0.3, win.last_link_fraction
+        assert win.last_event == expect and linked == (expect == "shortened")
+        assert len(win) == (2 if expect == "shortened" else 1)
+    # the shortened window tracks the visible part into the previous frame
+    win = SlidingWindow(length=3, min_link_fraction=0.3, restart_link_fraction=0.15)
+    for f in seq + [weak]:
+        win.push(f)
+    pts = corners(weak)
+    pts = pts[pts[:, 0] < 60]
+    tr = win.track(pts)
+    assert tr.length == 1 and tr.valid.mean() > 0.8
+    assert np.allclose(tr.positions[1, tr.valid], pts[tr.valid] - [2, 0], atol=0.5)
+    # an unrelated view links nothing: restart, with or without shortening
+    win.push(texture(11))
+    assert win.last_event == "restarted" and len(win) == 1
+    with pytest.raises(ValueError):
+        SlidingWindow(min_link_fraction=0.3, restart_link_fraction=0.5)

@@ -24,6 +24,11 @@ def register(sub) -> None:
     p.add_argument("--track-points", type=int, default=1000,
                    help="corners tracked back through the window per kept frame (default: 1000; 0: skip)")
     p.add_argument("--track-every", type=int, default=10, help="measure tracking on every N-th kept frame")
+    p.add_argument("--native-size", action="store_true", help="frames at their own size (default: resized to 640x480)")
+    p.add_argument("--no-pruning", action="store_true", help="window only: every frame is pushed into the window")
+    p.add_argument("--restart-link-fraction", type=float, default=None,
+                   help="window_restart_link_fraction (default: the config's; = 0.3, the link threshold: "
+                        "weak links restart, the behaviour before issue 13)")
     p.add_argument("--threads", type=int, default=0,
                    help="OpenCV threads (cv2.setNumThreads; default 0: leave OpenCV's default)")
     p.set_defaults(func=run)
@@ -39,7 +44,9 @@ def run(args) -> int:
     if args.threads > 0:
         cv2.setNumThreads(args.threads)
     seqs = find_sequences(args.sequences, args.images)
-    cfg = LocalizerConfig(pruning_model=args.model, window_length=args.window_length).validate()
+    extra = {} if args.restart_link_fraction is None else {"window_restart_link_fraction": args.restart_link_fraction}
+    cfg = LocalizerConfig(pruning_model=args.model, window_length=args.window_length,
+                          pruning_enabled=not args.no_pruning, **extra).validate()
     total, prune_t, track_t = [], [], []
     truth, pred = [], []
     print(f"egoreg bench pruning: {len(seqs)} sequences at 640x480, K = {args.window_length}, "
@@ -47,7 +54,7 @@ def run(args) -> int:
     for seq in seqs:
         fe = FrontEnd(cfg)
         keep = []
-        for i, (name, img) in enumerate(iter_frames(seq, size=(640, 480))):
+        for i, (name, img) in enumerate(iter_frames(seq, size=None if args.native_size else (640, 480))):
             t0 = time.perf_counter()
             state = fe.push(img, float(i))
             dt = time.perf_counter() - t0
@@ -55,7 +62,7 @@ def run(args) -> int:
             if i == 0:
                 continue  # first frame: no flow, not a representative cost
             total.append(dt)
-            prune_t.append(fe.pruner.last_seconds)
+            prune_t.append(fe.pruner.last_seconds if fe.pruner is not None else 0.0)
             if args.track_points and state.keep and state.window_size > 1 and len(keep) % args.track_every == 0:
                 pts = cv2.goodFeaturesToTrack(img, args.track_points, 0.001, 5)
                 if pts is not None:
@@ -63,7 +70,7 @@ def run(args) -> int:
                     state.snapshot.track(pts.reshape(-1, 2))
                     track_t.append((time.perf_counter() - t1, state.window_size - 1, len(pts)))
         keep = np.array(keep)
-        line = f"  {seq.name}: {len(keep)} frames, kept {int(keep.sum())}, window resets {fe.resets}"
+        line = f"  {seq.name}: {len(keep)} frames, kept {int(keep.sum())}, window resets {fe.resets} (first frame included), shortened {fe.shortened}"
         if seq.labels is not None:
             lab = seq.unstable()
             pr = precision_recall(lab[1:], ~keep[1:])

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import importlib
 
-_BENCHMARKS = ["register", "match", "pruning", "replay", "speed", "synth"]
+_BENCHMARKS = ["register", "match", "study", "pruning", "replay", "speed", "synth"]
 
 
 def register(sub) -> None:

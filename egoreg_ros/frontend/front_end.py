@@ -61,10 +61,12 @@ class FrontEnd:
                                     max_level=config.klt_max_level,
                                     fb_max_error_px=config.klt_fb_max_error_px,
                                     normalize_contrast=config.klt_normalize_contrast,
-                                    min_link_fraction=config.window_min_link_fraction)
+                                    min_link_fraction=config.window_min_link_fraction,
+                                    restart_link_fraction=config.window_restart_link_fraction)
         self.frames = 0   # frames pushed
         self.pruned = 0   # of which pruned
         self.resets = 0   # window restarts, the first frame's included
+        self.shortened = 0  # weak links that shortened the window instead of restarting it
         self._gap = 0     # consecutive pruned frames just before the next push
 
     def push(self, gray: np.ndarray, stamp: float | None = None) -> FrameState:
@@ -83,6 +85,7 @@ class FrontEnd:
         linked = self.window.push(gray, stamp)
         if not linked:
             self.resets += 1
+        self.shortened += self.window.last_event == "shortened"
         return FrameState(index, stamp, decision, not linked, self.window.snapshot())
 
     def snapshot(self) -> WindowSnapshot:

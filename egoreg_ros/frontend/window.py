@@ -16,10 +16,23 @@ Behaviour the paper leaves open, as this module decides it:
   window frame, by tracking a few corners (found at push time on a coarse copy, long side
   :data:`LINK_LONG_SIDE`) from the previous frame into the new one with a forward-backward
   check. If fewer than ``min_link_fraction`` of them survive (a large jump, e.g. after a run
-  of pruned frames, a cut, an occluded lens), or the frame size changed, the window restarts
-  from the new frame (an automatic reset). :meth:`SlidingWindow.push` returns whether the
-  frame was linked. A frame with too few corners to judge (< :data:`LINK_MIN_PROBES`) is
-  linked. The caller may also decide a reset itself (:meth:`SlidingWindow.reset`).
+  of pruned frames, a cut, an occluded lens), the link is *weak*: the window is **shortened**
+  to the new frame and the previous one (the older frames go: tracks through a weak link and
+  beyond are few), as long as at least ``restart_link_fraction`` of the corners still link
+  (issues 9 and 13: a dark frame need not cost the temporal term); below that, or when the
+  frame size changed, or the linked corners do not move as one (a similarity explains fewer
+  than :data:`LINK_MIN_COHERENCE` of them: the chance links of an unrelated view), the window
+  restarts from the new frame (an automatic reset). Measured: on kitti-snippet-1/images_night
+  the frames that restarted the window had link fractions 0.19-0.29 with coherence 0.62-0.92
+  (by day 0.50-0.77, no restart); unrelated real views (KITTI against castle/fountain, KITTI
+  frames 25-50 apart) 0-0.085 with coherence 0, two unrelated synthetic street views 0.21 with
+  coherence 0.30, procedural textures up to 0.15 / 0.43. ``restart_link_fraction`` 0.15 and
+  coherence 0.55 separate the two: 8 restarts in 51 night frames become 1 (the first frame)
+  and 7 shortenings (docs/BENCHMARKS.md, "Window restarts"). The temporal matcher then shortens further by survivor counts
+  (``matchers.embedding.effective_window``). :meth:`SlidingWindow.push` returns whether the
+  frame was linked (shortened included); ``last_event`` says which. A frame with too few
+  corners to judge (< :data:`LINK_MIN_PROBES`) is linked. The caller may also decide a reset
+  itself (:meth:`SlidingWindow.reset`).
 * **Brightness changes**: LK assumes constant brightness, which night frames break
   (floodlights, auto-exposure, the simulated night of video/images_night changes from frame
   to frame). With ``normalize_contrast`` (default) frames are tracked after a local
@@ -50,6 +63,9 @@ LINK_LONG_SIDE = 160   # coarse copy for the per-push link check
 LINK_MAX_PROBES = 48
 LINK_MIN_PROBES = 8
 LINK_FB_MAX_ERROR = 0.5  # forward-backward error allowed in the link check, coarse pixels
+LINK_MIN_COHERENT = 6    # a weak link shortens the window only with this many linked probes
+LINK_COHERENCE_PX = 1.0  # ... moving as one similarity within this many coarse pixels
+LINK_MIN_COHERENCE = 0.55  # ... for at least this fraction of them
 LINK_CONTRAST_RADIUS = 3  # local-contrast box radius on the coarse copy (~15 px at full resolution)
 
 
@@ -157,19 +173,26 @@ class SlidingWindow:
 
     def __init__(self, length: int = 5, win_size: int = 21, max_level: int = 3,
                  fb_max_error_px: float = 1.0, min_link_fraction: float = 0.3,
-                 normalize_contrast: bool = True):
+                 normalize_contrast: bool = True, restart_link_fraction: float | None = None):
         if length < 1:
             raise ValueError("window length K must be >= 1")
         if not 0.0 <= min_link_fraction <= 1.0:
             raise ValueError("min_link_fraction must be in [0, 1]")
+        # None: no shortening (a weak link restarts, the behaviour before issue 13)
+        restart = min_link_fraction if restart_link_fraction is None else float(restart_link_fraction)
+        if not 0.0 <= restart <= min_link_fraction:
+            raise ValueError("restart_link_fraction must be in [0, min_link_fraction]")
         self.length = int(length)
         self.params = LKParams(win_size=int(win_size), max_level=int(max_level),
                                fb_max_error_px=float(fb_max_error_px))
         self.min_link_fraction = float(min_link_fraction)
+        self.restart_link_fraction = restart
+        self.last_event = ""   # of the last push: started, linked, shortened or restarted
         self.normalize_contrast = bool(normalize_contrast)
         self._frames: tuple = ()
         self._sequence = 0
         self.last_link_fraction = float("nan")  # of the last push (NaN: nothing to link to)
+        self._last_coherence = 0.0
 
     def __len__(self) -> int:
         return len(self._frames)
@@ -196,15 +219,26 @@ class SlidingWindow:
         frame = WindowFrame(gray, coarse, probes, stamp, self._sequence)
         self._sequence += 1
         frames = self._frames
-        linked = bool(frames) and frames[0].gray.shape == gray.shape and self._links(frames[0], frame)
-        self._frames = (frame,) + frames[:self.length] if linked else (frame,)
-        return linked
+        if not frames:
+            self._frames, self.last_event = (frame,), "started"
+            return False
+        link = self._link_fraction(frames[0], frame) if frames[0].gray.shape == gray.shape else -1.0
+        if link >= self.min_link_fraction or np.isnan(link):
+            self._frames, self.last_event = (frame,) + frames[:self.length], "linked"
+        elif (link >= self.restart_link_fraction and link > 0.0
+              and self._last_coherence >= LINK_MIN_COHERENCE):
+            self._frames, self.last_event = (frame, frames[0]), "shortened"
+        else:
+            self._frames, self.last_event = (frame,), "restarted"
+        return self.last_event != "restarted"
 
-    def _links(self, prev: WindowFrame, cur: WindowFrame) -> bool:
+    def _link_fraction(self, prev: WindowFrame, cur: WindowFrame) -> float:
+        """Fraction of the previous frame's probe corners that track into ``cur`` (NaN: too
+        few corners to judge)."""
         n = prev.probes.shape[0]
         if n < LINK_MIN_PROBES:
             self.last_link_fraction = float("nan")
-            return True
+            return float("nan")
         lk = dict(winSize=(9, 9), maxLevel=2,
                   criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.03))
         fwd, st_f, _ = cv2.calcOpticalFlowPyrLK(prev.coarse, cur.coarse, prev.probes, None, **lk)
@@ -213,7 +247,8 @@ class SlidingWindow:
         h, w = cur.coarse.shape
         ok = (st_f.ravel() == 1) & (st_b.ravel() == 1) & (fb <= LINK_FB_MAX_ERROR) & _inside(fwd.reshape(-1, 2), w, h)
         self.last_link_fraction = float(ok.mean())
-        return self.last_link_fraction >= self.min_link_fraction
+        self._last_coherence = _motion_coherence(prev.probes.reshape(-1, 2)[ok], fwd.reshape(-1, 2)[ok])
+        return self.last_link_fraction
 
     def snapshot(self) -> WindowSnapshot:
         """The window as it is now, immutable; safe to track against from another thread."""
@@ -259,6 +294,19 @@ def tracks_through(frames: list, keypoints, **window_options) -> Tracks:
     for f in frames:
         win.push(f)
     return win.track(keypoints)
+
+
+def _motion_coherence(src: np.ndarray, dst: np.ndarray) -> float:
+    """Fraction of the linked probes whose motion one similarity transform explains (RANSAC,
+    :data:`LINK_COHERENCE_PX` coarse pixels); 0 with fewer than :data:`LINK_MIN_COHERENT`.
+    A weak link between consecutive frames is one motion; the few probes that "link" an
+    unrelated view (a cut) by chance are not."""
+    if len(src) < LINK_MIN_COHERENT:
+        return 0.0
+    _, inl = cv2.estimateAffinePartial2D(src.astype(np.float32), dst.astype(np.float32), method=cv2.RANSAC,
+                                         ransacReprojThreshold=LINK_COHERENCE_PX, maxIters=200, confidence=0.99,
+                                         refineIters=0)
+    return 0.0 if inl is None else float(inl.mean())
 
 
 def _inside(pts: np.ndarray, w: int, h: int) -> np.ndarray:
