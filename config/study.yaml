@@ -11,5 +11,5 @@ matchers:
   - {method: sp_temp, kernel_scale: 0.25}
 decisions:
   ratio: [0.7, 0.8, 0.9]                   # embedding_ratio for the embedding variants
-  verify_min_inliers: [0, 12, 24]
+  verify_min_inliers: [0, 6, 12, 24]
   verify_inliers_only: [false, true]

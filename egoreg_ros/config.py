@@ -233,7 +233,6 @@ def read_params_file(path, node_name: str = "egoreg_localizer") -> dict:
 def params_yaml(node_name: str = "egoreg_localizer") -> str:
     """config/localizer.yaml, generated from the dataclass: every field with its help as a
     comment and its default (``python -m egoreg_ros.config > config/localizer.yaml``)."""
-    import json
     import textwrap
     out = ["# Parameters of the egoreg_localizer node (ROS 2 params file).",
            "#   ros2 run egoreg_ros localizer --ros-args --params-file config/localizer.yaml",

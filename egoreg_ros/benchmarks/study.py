@@ -12,7 +12,9 @@ A grid file (YAML; ``config/study.yaml`` is the one of docs/BENCHMARKS.md) lists
   crossed with every matcher setting and re-decided on the cached matches
   (``Localizer.pose_from_matches``). A stricter ratio threshold keeps exactly the pairs whose
   distance ratio is below it (the Hungarian step does not depend on the threshold), so this is
-  the same result as a full run per setting.
+  the same result as a full run per setting. The matching stage's results are kept in
+  ``WORK/<scene>-<protocol>/study-cache/`` and reused by a later run with the same setting, so
+  a new decision grid costs only PnP (``--no-cache`` after a code change that alters matches).
 
 Scenes: ``--scene`` (photos: the queries only) and ``--video`` (every frame through the front
 end, the KLT window; the only scenes ``sp_temp`` runs on), each with the registration protocol
@@ -24,9 +26,11 @@ most correct registrations summed over the scenes, then the most inliers.
 """
 from __future__ import annotations
 
+import hashlib
 import itertools
 import json
 import logging
+import pickle
 import statistics
 import time
 from dataclasses import replace
@@ -55,6 +59,8 @@ def register(sub) -> None:
     p.add_argument("--max-queries", type=int, default=0, help="only the first N queries per scene (0: all)")
     p.add_argument("--work", default="bench-work", help="folder for maps (shared with bench register)")
     p.add_argument("--json", help="also write every result to this JSON file")
+    p.add_argument("--no-cache", action="store_true",
+                   help="do not reuse or keep the matching stage's results (WORK/<scene>/study-cache/)")
     p.set_defaults(func=run)
 
 
@@ -115,6 +121,14 @@ class _Recorder:
         return m
 
 
+def _cache_key(scene: Path, cond: str, setting: dict, loosest, queries) -> str:
+    """The matching stage's cache file name: scene, condition, setting, loosest ratio, queries
+    and the package version (a code change that alters matches needs --no-cache or a new version)."""
+    from .. import __version__
+    blob = json.dumps([str(scene.resolve()), cond, setting, loosest, list(queries), __version__], sort_keys=True)
+    return f"{scene.name}-{cond}-{setting['method']}-" + hashlib.sha1(blob.encode()).hexdigest()[:12]
+
+
 def _label(setting: dict) -> str:
     rest = ", ".join(f"{k}={v}" for k, v in setting.items() if k != "method")
     return setting["method"] + (f" ({rest})" if rest else "")
@@ -158,16 +172,29 @@ def run(args) -> int:
                 loc = Localizer(replace(cfg, **stage), map=sm.lmap)
                 if loc.needs_tracks and not video:
                     continue                      # sp_temp: sequences only
-                rec = _Recorder(loc.matcher)
-                loc.matcher = rec
-                t0 = time.perf_counter()
-                frames = image_folder_frames(folder, None if loc.needs_tracks else sm.work / "queries.txt")
-                rows = register_frames(loc, frames, cams, sequence=loc.needs_tracks,
-                                       register_only=set(sm.queries) if loc.needs_tracks else None)
-                match_s = {r.name: r.time_s for r in rows}
-                log.info("%s %s %s: matched %d queries in %.1f s", scene.name, cond, _label(mset), len(rows),
-                         time.perf_counter() - t0)
-                kp_of = rec.keypoints
+                cache = (sm.work / "study-cache" / (_cache_key(scene, cond, mset, loosest, sm.queries) + ".pkl")
+                         if not args.no_cache else None)
+                if cache is not None and cache.is_file():
+                    with open(cache, "rb") as fh:
+                        records, kp_of, match_s = pickle.load(fh)
+                    log.info("%s %s %s: matches from %s", scene.name, cond, _label(mset), cache)
+                else:
+                    rec = _Recorder(loc.matcher)
+                    loc.matcher = rec
+                    t0 = time.perf_counter()
+                    frames = image_folder_frames(folder, None if loc.needs_tracks else sm.work / "queries.txt")
+                    rows = register_frames(loc, frames, cams, sequence=loc.needs_tracks,
+                                           register_only=set(sm.queries) if loc.needs_tracks else None)
+                    match_s = {r.name: r.time_s for r in rows}
+                    log.info("%s %s %s: matched %d queries in %.1f s", scene.name, cond, _label(mset), len(rows),
+                             time.perf_counter() - t0)
+                    records, kp_of = rec.records, rec.keypoints
+                    if cache is not None:
+                        cache.parent.mkdir(parents=True, exist_ok=True)
+                        tmp = cache.with_suffix(".tmp")
+                        with open(tmp, "wb") as fh:
+                            pickle.dump((records, kp_of, match_s), fh)
+                        tmp.replace(cache)
                 for dec in decisions:
                     d = dict(dec)
                     thr = d.pop("ratio", None)
@@ -182,7 +209,7 @@ def run(args) -> int:
                            "scene": scene.name, "condition": cond, "queries": len(sm.queries)}
                     correct, false, inliers, times, registered = 0, 0, [], [], 0
                     for q in sm.queries:
-                        recs = rec.records.get(q)
+                        recs = records.get(q)
                         if recs is None or kp_of.get(q) is None:
                             continue
                         per_image = [ImageMatches(n, qi[r < thr] if thr is not None else qi,

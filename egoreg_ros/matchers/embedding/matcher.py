@@ -44,10 +44,9 @@ from ...features import FEATURE_KINDS
 from ...features.context import ContextDescriptor
 from .laplacian import (BANDWIDTH_RULES, EDGE_MIN, EIG_TOL, cross_affinity, joint_embedding,
                         within_query_affinity)
-from ..base import DbImage, Matcher, QueryFrame, SequenceRequiredError, empty_matches
+from ..base import DbImage, Matcher, QueryFrame, empty_matches
 
 log = logging.getLogger(__name__)
-
 
 
 def effective_window(positions: np.ndarray, min_tracked: int) -> tuple[int, np.ndarray]:
