@@ -207,7 +207,7 @@ def run(args) -> int:
                         dcfg = replace(dcfg, **{ratio_field: thr})
                     out = {"setting": mset, "decision": {**dec} if thr is not None else d,
                            "scene": scene.name, "condition": cond, "queries": len(sm.queries)}
-                    correct, false, inliers, times, registered = 0, 0, [], [], 0
+                    correct, false, inliers, times, registered, decide = 0, 0, [], [], 0, []
                     for q in sm.queries:
                         recs = records.get(q)
                         if recs is None or kp_of.get(q) is None:
@@ -216,6 +216,7 @@ def run(args) -> int:
                                                   p[r < thr] if thr is not None else p) for n, qi, p, r in recs]
                         res = loc.pose_from_matches(kp_of[q], per_image, cams(q), config=dcfg)
                         times.append(match_s.get(q, 0.0) + res.time_s)
+                        decide.append(res.time_s)
                         if not res.success:
                             continue
                         registered += 1
@@ -227,11 +228,12 @@ def run(args) -> int:
                             inliers.append(res.num_inliers)
                     out.update(registered=registered, correct=correct, false=false,
                                median_inliers=float(statistics.median(inliers)) if inliers else 0.0,
-                               median_time_s=float(statistics.median(times)) if times else float("nan"))
+                               median_time_s=float(statistics.median(times)) if times else float("nan"),
+                               median_decide_s=float(statistics.median(decide)) if decide else float("nan"))
                     results.append(out)
                     print(f"{scene.name:18s} {cond:5s} {_label({**mset, **out['decision']}):70s} "
                           f"correct {correct:2d}/{len(sm.queries)}  false {false}  inliers {out['median_inliers']:6.0f}"
-                          f"  {out['median_time_s']:.2f} s/query", flush=True)
+                          f"  {out['median_time_s']:.2f} s/query (decision {out['median_decide_s']:.2f} s)", flush=True)
     summary = rank(results)
     print("\nper method, settings ranked (no false registration, then correct, then inliers):")
     for line in format_ranking(summary):

@@ -37,7 +37,9 @@ def register(sub) -> None:
     p.add_argument("--graph-keypoints", type=int, default=0,
                    help="embedding variants: strongest keypoints per image in the graph (default 0: all)")
     LocalizerConfig.add_arguments(p, only={"features", "ratio", "embedding_dim", "context_roi_scale",
-                                           "window_length", "sift_max_keypoints"})
+                                           "window_length", "sift_max_keypoints", "embedding_ratio",
+                                           "kernel_scale", "xfeat_max_size", "xfeat_max_keypoints",
+                                           "lg_min_conf"})
     p.set_defaults(func=run)
 
 
