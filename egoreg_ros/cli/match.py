@@ -82,12 +82,12 @@ def write_matches_csv(path, matches: np.ndarray) -> None:
 
 def run(args) -> int:
     from . import CliError
-    from ..matchers import SequenceRequiredError
+    from ..matchers import SequenceRequiredError, matcher_class
     cfg = LocalizerConfig.from_args(args)
     img1, img2 = read_gray(args.image1), read_gray(args.image2)
     previous = None
     if args.sequence:
-        if args.method != "sp_temp":
+        if not matcher_class(args.method).needs_tracks:
             log.warning("--sequence is only used by sp_temp; ignored for %s", args.method)
         else:
             paths = previous_frames(args.sequence, args.image1, cfg.window_length)

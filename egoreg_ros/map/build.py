@@ -20,7 +20,7 @@ import numpy as np
 
 from ..geometry import COLMAP_PIXEL_OFFSET, CameraPose, rotmat_to_quat
 from ..io.cameras import read_cameras_csv
-from ..features import get_extractor
+from ..features import FEATURE_KINDS, get_extractor
 from ..features.sift import to_colmap_uint8
 from ..io.files import InputError
 from ..io.images import list_images, read_gray
@@ -75,7 +75,7 @@ def build_map(images_dir, out, names_file=None, cameras_csv=None, align_csv=None
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
     names = list_images(images_dir, names_file)
-    unknown = [k for k in opts.features if k not in ("sift", "xfeat")]
+    unknown = [k for k in opts.features if k not in FEATURE_KINDS]
     if unknown or "sift" not in opts.features:
         raise InputError(f"--features must include sift (the SfM runs on it); unknown: {unknown}")
     known_cams = read_cameras_csv(cameras_csv) if cameras_csv else None
