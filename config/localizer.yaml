@@ -14,11 +14,13 @@ egoreg_localizer:
     features: ""
     # Number of database images retrieved per frame (paper: 25).
     retrieval_top_k: 25
-    # Lowe ratio-test threshold of the sift baseline.
-    ratio: 0.8
+    # Lowe ratio-test threshold of the sift baseline (paper: 0.8; 0.9 with per-image verification by
+    # the study of docs/BENCHMARKS.md).
+    ratio: 0.9
     # Embedding variants (torki, eq4, sp, sp_temp): keep a Hungarian pair only when its embedding
-    # distance is below this times the second nearest's (paper: Lowe's 0.8).
-    embedding_ratio: 0.8
+    # distance is below this times the second nearest's (paper: Lowe's 0.8; 0.9 with per-image
+    # verification by the study).
+    embedding_ratio: 0.9
     # Dimension of the joint Laplacian embedding (paper: 60).
     embedding_dim: 60
     # Bandwidth rule of the descriptor (P) and context (R) kernels: nn (s^2 = median squared
@@ -74,14 +76,14 @@ egoreg_localizer:
     # Per-database-image verification before pooling: a retrieved image's matches count only if PnP
     # RANSAC on them alone (their 3D points) has at least this many inliers; 0: no verification
     # (every image's matches are pooled).
-    verify_min_inliers: 0
+    verify_min_inliers: 6
     # Per-image verification: the image's PnP inliers must also be at least this fraction of its
     # matches (bounds its RANSAC trials, as COLMAP's two-view verification does with 0.25); 0: the
     # inlier count only.
     verify_min_inlier_ratio: 0.0
     # Per-image verification: pool only each verified image's PnP inliers (COLMAP keeps a verified
     # pair's inlier matches); false: all its matches.
-    verify_inliers_only: false
+    verify_inliers_only: true
     # PnP RANSAC reprojection threshold (pixels).
     ransac_max_error_px: 8.0
     # Permutation test: accept a pose only if its inlier ratio is at least this many times the ratio

@@ -28,10 +28,11 @@ class LocalizerConfig:
                        "method's own (sift for the paper's variants).", choices=("",) + FEATURE_KINDS)
     # --- retrieval and matching
     retrieval_top_k: int = _f(25, "Number of database images retrieved per frame (paper: 25).")
-    ratio: float = _f(0.8, "Lowe ratio-test threshold of the sift baseline.")
-    embedding_ratio: float = _f(0.8, "Embedding variants (torki, eq4, sp, sp_temp): keep a Hungarian pair only "
+    ratio: float = _f(0.9, "Lowe ratio-test threshold of the sift baseline (paper: 0.8; 0.9 with per-image "
+                      "verification by the study of docs/BENCHMARKS.md).")
+    embedding_ratio: float = _f(0.9, "Embedding variants (torki, eq4, sp, sp_temp): keep a Hungarian pair only "
                                 "when its embedding distance is below this times the second nearest's (paper: "
-                                "Lowe's 0.8).")
+                                "Lowe's 0.8; 0.9 with per-image verification by the study).")
     embedding_dim: int = _f(60, "Dimension of the joint Laplacian embedding (paper: 60).")
     kernel_rule: str = _f("nn", "Bandwidth rule of the descriptor (P) and context (R) kernels: nn (s^2 = median "
                           "squared distance to the nearest database keypoint), median (median of all squared "
@@ -66,13 +67,13 @@ class LocalizerConfig:
     num_threads: int = _f(1, "Torch CPU threads for learned features (leave a core for tracking).")
     # --- pose
     min_inliers: int = _f(12, "Minimum PnP inliers to accept a pose.")
-    verify_min_inliers: int = _f(0, "Per-database-image verification before pooling: a retrieved image's "
+    verify_min_inliers: int = _f(6, "Per-database-image verification before pooling: a retrieved image's "
                                  "matches count only if PnP RANSAC on them alone (their 3D points) has at least "
                                  "this many inliers; 0: no verification (every image's matches are pooled).")
     verify_min_inlier_ratio: float = _f(0.0, "Per-image verification: the image's PnP inliers must also be at "
                                         "least this fraction of its matches (bounds its RANSAC trials, as COLMAP's "
                                         "two-view verification does with 0.25); 0: the inlier count only.")
-    verify_inliers_only: bool = _f(False, "Per-image verification: pool only each verified image's PnP inliers "
+    verify_inliers_only: bool = _f(True, "Per-image verification: pool only each verified image's PnP inliers "
                                    "(COLMAP keeps a verified pair's inlier matches); false: all its matches.")
     ransac_max_error_px: float = _f(8.0, "PnP RANSAC reprojection threshold (pixels).")
     chance_margin: float = _f(2.0, "Permutation test: accept a pose only if its inlier ratio is at least this many "

@@ -45,7 +45,7 @@ def test_verification_keeps_the_overlapping_image_and_its_right_matches(setup):
 
 def test_pose_from_verified_images_pools_only_the_images_that_pass(setup):
     scene, map_dir, q, f, overlap, unrelated, right = setup
-    cfg = LocalizerConfig(map_path=str(map_dir))
+    cfg = LocalizerConfig(map_path=str(map_dir), verify_inliers_only=False)
     loc = Localizer(replace(cfg, verify_min_inliers=12))
     res = loc.pose_from_matches(f.keypoints, [unrelated, overlap], q)
     assert res.success, res.reason
@@ -57,7 +57,7 @@ def test_pose_from_verified_images_pools_only_the_images_that_pass(setup):
                                  config=replace(cfg, verify_min_inliers=12, verify_inliers_only=True))
     assert only.success and 55 <= only.num_matches <= 64, only.num_matches
     # without verification both images are pooled
-    plain = loc.pose_from_matches(f.keypoints, [unrelated, overlap], q, config=cfg)
+    plain = loc.pose_from_matches(f.keypoints, [unrelated, overlap], q, config=replace(cfg, verify_min_inliers=0))
     assert plain.num_matches > 240 and plain.verified == []      # 250 less duplicate pairs
     # no image passes: a clear reason, no pose
     none = loc.pose_from_matches(f.keypoints, [unrelated], q)

@@ -8,7 +8,12 @@ wrong matches and the permutation test then rejects good poses. COLMAP and hloc 
 pair geometrically first; here the check is 2D-3D: PnP RANSAC on the image's matches alone must
 reach ``min_inliers`` (and ``min_inlier_ratio`` of them), else the image contributes nothing.
 The 2D-3D check needs no second-view geometry (the map's points carry it) and is the same model
-the final PnP fits. Measured effect per method: docs/BENCHMARKS.md, "Per-image verification".
+the final PnP fits. Defaults by the study (docs/BENCHMARKS.md, "Per-image verification and the
+study of the open choices"): at least 6 inliers per image, only its inliers pooled. On the
+development night sets (33 queries) that took ``sift`` from 25 correct + 1 false to 28 + 0 (with
+ratio 0.9), ``eq4`` from 11 + 2 false to 15 + 0, ``sp`` 9 -> 15, ``sp_temp`` 5 -> 10 (KITTI).
+A 12-inlier floor is too strict at night (images hold few correct matches each; the pose comes
+from several); pooling all matches of the images that pass lets their wrong ones flood PnP again.
 """
 from __future__ import annotations
 
