@@ -1,6 +1,14 @@
 """Offline registration of a stream of query frames (what ``egoreg register`` and the
-benchmarks run): intrinsics per frame, the egocentric front end for sequences (pruning +
-K+1 window), the Localizer, one poses.csv row per frame.
+benchmarks run): intrinsics per frame (the node's :class:`~egoreg_ros.io.intake.FrameIntake`:
+a cameras file as fixed intrinsics, else the bag's CameraInfo, else a guess), the egocentric
+front end for sequences (pruning + K+1 window), the Localizer, one poses.csv row per frame.
+
+:func:`register_frames_tracked` (``egoreg register --track``) runs the continuous localizer
+of the node (:class:`~egoreg_ros.continuous.ContinuousLocalizer`) instead: a row for every
+frame with its ``source``, registrations taking effect ``latency_s`` after their frame (the
+measured registration time by default: what the node does when frames come at their stamps),
+one registration in flight at a time and at most ``max_registration_rate`` per second of
+stream time, as in the node's worker.
 """
 from __future__ import annotations
 
@@ -10,30 +18,13 @@ from dataclasses import replace
 from typing import Callable, Iterable
 
 from .geometry import CameraPose
+from .io.intake import SKIPPED, WAITING, FrameIntake, guess_intrinsics, intrinsics_lookup  # noqa: F401
 from .localizer import Localizer, PoseResult
 from .matchers import SequenceRequiredError
 from .io.poses import PoseLogWriter, PoseRow
 from .io.sources import Frame
 
 log = logging.getLogger(__name__)
-
-
-def guess_intrinsics(name: str, width: int, height: int) -> CameraPose:
-    """A pinhole guess (focal 1.2 x the longer side, centred) for frames without calibration;
-    PnP then estimates the focal length."""
-    f = 1.2 * max(width, height)
-    return CameraPose(name, width, height, f, f, (width - 1) / 2.0, (height - 1) / 2.0)
-
-
-def intrinsics_lookup(cameras: dict | None) -> Callable[[str], CameraPose | None] | None:
-    """name -> intrinsics from a cameras file; a file with a single row (a calibrated rig)
-    applies to every frame."""
-    if cameras is None:
-        return None
-    if len(cameras) == 1:
-        only = next(iter(cameras.values()))
-        return lambda name: replace(only, name=name)
-    return cameras.get
 
 
 def register_frames(localizer: Localizer, frames: Iterable[Frame],
@@ -43,8 +34,10 @@ def register_frames(localizer: Localizer, frames: Iterable[Frame],
                     register_only: set[str] | None = None) -> list[PoseRow]:
     """Register every frame; returns the rows (also written to ``writer`` as they come).
 
-    intrinsics: name -> intrinsics (``intrinsics_lookup``); None: the frame's own (a bag's
-    CameraInfo) or a guess that PnP refines.
+    intrinsics: name -> intrinsics (``intrinsics_lookup``), fixed intrinsics as the node's
+    ``camera_fx`` parameters are (a bag's CameraInfo is then ignored and frames are not
+    undistorted); None: the frame's CameraInfo (undistorted, size-checked), else a guess
+    that PnP refines.
     sequence: the frames are consecutive video frames: the front end prunes unstable ones
     and keeps the K+1 window that the temporal matcher (sp_temp) tracks through. Otherwise
     they are independent photos (no pruning, no window; sp_temp is refused).
@@ -61,18 +54,23 @@ def register_frames(localizer: Localizer, frames: Iterable[Frame],
     if sequence:
         from .frontend.front_end import FrontEnd
         frontend = FrontEnd(cfg)
+    intake = FrameIntake.from_lookup(intrinsics)
     rows = []
     n_ok = 0
     t_start = time.perf_counter()
     for i, fr in enumerate(frames):
+        if fr.camera_info is not None:
+            intake.camera_info(fr.camera_info)
         if register_only is not None and fr.name not in register_only:
             if frontend is not None:
                 if fr.image is None:
                     frontend.reset()
                 else:
-                    frontend.push(fr.image, fr.stamp)
+                    got = intake.take(fr.image, fr.name, camera=fr.camera)
+                    if got.ok:
+                        frontend.push(got.gray, fr.stamp)
             continue
-        row, res = _register_one(localizer, fr, intrinsics, frontend)
+        row, res = _register_one(localizer, fr, intake, frontend)
         rows.append(row)
         n_ok += row.registered
         if writer is not None:
@@ -86,35 +84,104 @@ def register_frames(localizer: Localizer, frames: Iterable[Frame],
     return rows
 
 
-def _register_one(localizer: Localizer, fr: Frame, intrinsics, frontend) -> tuple[PoseRow, PoseResult | None]:
+def _register_one(localizer: Localizer, fr: Frame, intake: FrameIntake,
+                  frontend) -> tuple[PoseRow, PoseResult | None]:
     if fr.image is None:
         log.warning("skipping frame %s: %s", fr.name, fr.error)
         if frontend is not None:
             frontend.reset()
         return PoseRow(fr.name, None, False, status=f"skipped: {fr.error}"), None
-    h, w = fr.image.shape[:2]
-    known = True
-    if intrinsics is not None:
-        cam = intrinsics(fr.name)
-        if cam is None:
-            return PoseRow(fr.name, None, False, status="skipped: no intrinsics for this frame in the cameras file"), None
-    elif fr.camera is not None:
-        cam = fr.camera
-    else:
-        cam, known = guess_intrinsics(fr.name, w, h), False
-    if (cam.width, cam.height) != (w, h):
-        return PoseRow(fr.name, None, False, status=f"skipped: image is {w}x{h}, intrinsics are for "
-                                                    f"{cam.width}x{cam.height}"), None
+    got = intake.take(fr.image, fr.name, camera=fr.camera)
+    if got.status in (SKIPPED, WAITING):       # WAITING cannot happen: offline intake guesses
+        return PoseRow(fr.name, None, False, status=f"skipped: {got.reason}"), None
+    cam, known, image = got.camera, got.known, got.gray
     window = None
     if frontend is not None:
-        state = frontend.push(fr.image, fr.stamp)
+        state = frontend.push(image, fr.stamp)
         if not state.keep:
             return PoseRow(fr.name, cam, False, status=f"pruned: {state.decision.reason}"), None
         if localizer.needs_tracks:
             window = state.snapshot
-    res = localizer.localize(fr.image, cam, window=window, name=fr.name, intrinsics_known=known)
+    res = localizer.localize(image, cam, window=window, name=fr.name, intrinsics_known=known)
     if not res.success:
         return PoseRow(fr.name, cam, False, res.num_inliers, res.time_s, None, res.num_matches,
                        f"failed: {res.reason}"), res
     est_cam = (res.camera or cam).with_pose(res.qvec, res.tvec)
     return PoseRow(fr.name, est_cam, True, res.num_inliers, res.time_s, res.covariance, res.num_matches, "ok"), res
+
+
+def _tracked_row(out, time_s: float) -> PoseRow:
+    from .pose.covariance import pycolmap_covariance_from_published
+    if out.has_pose:
+        cam = out.camera.with_pose(out.qvec, out.tvec)
+        cov = pycolmap_covariance_from_published(out.qvec, out.tvec, out.covariance)
+        return PoseRow(out.name, cam, True, out.tracked_points, time_s, cov, 0, "ok", out.source)
+    status = {"pruned": f"pruned: {out.prune_reason}", "gated": f"gated: {out.reason}"}.get(
+        out.source, f"lost: {out.reason or 'no pose'}")
+    return PoseRow(out.name, out.camera, False, 0, time_s, None, 0, status, out.source)
+
+
+def register_frames_tracked(localizer: Localizer, frames: Iterable[Frame],
+                            intrinsics: Callable[[str], CameraPose | None] | None = None,
+                            writer: PoseLogWriter | None = None,
+                            on_row: Callable[[PoseRow, object], None] | None = None,
+                            latency_s: float | None = None, continuous=None,
+                            on_registration: Callable[[object], None] | None = None) -> list[PoseRow]:
+    """The continuous localizer over a frame sequence: one row per frame (see module doc).
+
+    latency_s: seconds of stream time between a registration's frame and the frame at which its
+    result is applied; None: the measured registration time. ``on_row(row, FramePose)``.
+    ``continuous``: a ContinuousLocalizer to use (default: a new one over ``localizer``);
+    ``on_registration(JobResult)`` after each registration was judged."""
+    from .continuous import ContinuousLocalizer
+    cfg = localizer.config
+    cl = continuous or ContinuousLocalizer(localizer, replace(cfg, track=True))
+    min_period = 1.0 / cfg.max_registration_rate if cfg.max_registration_rate > 0 else 0.0
+    inflight = None          # (due stamp, JobResult)
+    last_start = -float("inf")
+    rows = []
+    intake = FrameIntake.from_lookup(intrinsics)
+    for i, fr in enumerate(frames):
+        out = None
+        if fr.camera_info is not None:
+            intake.camera_info(fr.camera_info)
+        if fr.image is None:
+            log.warning("skipping frame %s: %s", fr.name, fr.error)
+            cl.reset()
+            row = PoseRow(fr.name, None, False, status=f"skipped: {fr.error}", source="lost")
+        else:
+            got = intake.take(fr.image, fr.name, camera=fr.camera)
+            if not got.ok:
+                row = PoseRow(fr.name, None, False, status=f"skipped: {got.reason}", source="lost")
+            else:
+                if inflight is not None and fr.stamp >= inflight[0]:
+                    _apply(cl, inflight[1], on_registration)
+                    inflight = None
+                t0 = time.perf_counter()
+                out = cl.on_frame(got.gray, fr.stamp, got.camera, name=fr.name, intrinsics_known=got.known)
+                row = _tracked_row(out, time.perf_counter() - t0)
+                if out.job is not None and inflight is None and fr.stamp - last_start >= min_period:
+                    last_start = fr.stamp
+                    jr = cl.register(out.job)
+                    due = fr.stamp + (jr.seconds if latency_s is None else float(latency_s))
+                    if due <= fr.stamp:
+                        _apply(cl, jr, on_registration)
+                    else:
+                        inflight = (due, jr)
+        rows.append(row)
+        if writer is not None:
+            writer.write(row)
+        if on_row is not None:
+            on_row(row, out)
+        level = logging.INFO if (i + 1) % 30 == 0 or i < 3 else logging.DEBUG
+        log.log(level, "frame %d %s: %s (%s)", i + 1, fr.name, row.source, row.status)
+    if inflight is not None:
+        _apply(cl, inflight[1], on_registration)   # counted, though no frame is left to carry it to
+    return rows
+
+
+def _apply(cl, jr, on_registration) -> None:
+    cl.apply(jr)
+    log.debug("registration of %s (%s): %s %s", jr.job.name, jr.kind, jr.verdict, jr.reason)
+    if on_registration is not None:
+        on_registration(jr)

@@ -13,6 +13,7 @@ from typing import Iterator
 import numpy as np
 
 from ..geometry import CameraPose
+from .camera_info import Intrinsics
 from .files import InputError
 from .images import list_images, read_gray
 
@@ -23,7 +24,8 @@ class Frame:
     stamp: float                      # seconds
     image: np.ndarray | None          # 8-bit grey; None when unreadable (see error)
     error: str = ""
-    camera: CameraPose | None = None  # intrinsics carried by the source (a bag's CameraInfo)
+    camera: CameraPose | None = None  # intrinsics carried by the source, used as they are
+    camera_info: Intrinsics | None = None   # the latest CameraInfo before it (a bag), raw: for the intake
 
 
 def image_folder_frames(folder, names_file=None, rate_hz: float = 30.0) -> Iterator[Frame]:
@@ -39,11 +41,18 @@ def image_folder_frames(folder, names_file=None, rate_hz: float = 30.0) -> Itera
 
 def video_frames(path, gray: bool = True) -> Iterator[Frame]:
     """The frames of a video file (cv2.VideoCapture), named ``frame_000000``, ... and stamped by
-    the video's frame rate; 8-bit grey, or BGR with ``gray=False``."""
-    import cv2
+    the video's frame rate; 8-bit grey, or BGR with ``gray=False``. A missing path or a folder
+    is an InputError at the call, before anything is written."""
     path = Path(path)
+    if path.is_dir():
+        raise InputError(f"--video wants a video file, {path} is a folder (a folder of images: --images)")
     if not path.is_file():
         raise InputError(f"video not found: {path}")
+    return _video_frames(path, gray)
+
+
+def _video_frames(path: Path, gray: bool) -> Iterator[Frame]:
+    import cv2
     cap = cv2.VideoCapture(str(path))
     if not cap.isOpened():
         raise InputError(f"cannot open video (corrupt or unsupported codec): {path}")
@@ -65,8 +74,17 @@ def video_frames(path, gray: bool = True) -> Iterator[Frame]:
 
 
 def bag_frames(path, topic: str | None = None) -> Iterator[Frame]:
-    """A rosbag2's image topic; undecodable messages come out as frames with an error."""
-    from .bag import iter_bag_frames
+    """A rosbag2's image topic, each frame with its latest CameraInfo (``camera_info``, raw: the
+    registration's :class:`~egoreg_ros.io.intake.FrameIntake` undistorts and size-checks);
+    undecodable messages come out as frames with an error. A path that is not a bag is a
+    BagError at the call, before anything is written."""
+    from .bag import open_bag_reader
+    open_bag_reader(path).close()
+    return _bag_frames(path, topic)
+
+
+def _bag_frames(path, topic: str | None) -> Iterator[Frame]:
+    from .bag import iter_bag_images
     skipped: list[tuple[int, str]] = []
 
     def pending():
@@ -74,7 +92,7 @@ def bag_frames(path, topic: str | None = None) -> Iterator[Frame]:
             stamp, reason = skipped.pop(0)
             yield Frame(str(stamp), stamp * 1e-9, None, reason)
 
-    for bf in iter_bag_frames(path, topic, on_skip=lambda stamp, reason: skipped.append((stamp, reason))):
+    for im in iter_bag_images(path, topic, on_skip=lambda stamp, reason: skipped.append((stamp, reason))):
         yield from pending()
-        yield Frame(bf.name, bf.stamp_ns * 1e-9, bf.gray, "", bf.camera)
+        yield Frame(im.name, im.stamp_ns * 1e-9, im.gray, "", camera_info=im.intrinsics)
     yield from pending()

@@ -144,22 +144,26 @@ def ros_param_args(params: dict) -> list[str]:
 
 
 def start_node(domain_id: int, params: dict, *, node_script: str | None = None, env: dict | None = None,
-               params_file: str | None = None) -> RosProcess:
-    """The localizer node (``python -m egoreg_ros.ros.node``, or ``node_script`` that runs node.main)."""
+               params_file: str | None = None, ros_args: list[str] | None = None) -> RosProcess:
+    """The localizer node (``python -m egoreg_ros.ros.node``, or ``node_script`` that runs node.main);
+    ``ros_args``: more --ros-args (``["-r", "__ns:=/rig"]``)."""
     cmd = [sys.executable, str(node_script)] if node_script else [sys.executable, "-m", "egoreg_ros.ros.node"]
     cmd += ["--ros-args"] + (["--params-file", params_file] if params_file else []) + ros_param_args(params)
+    cmd += list(ros_args or [])
     return RosProcess(cmd, ros_env(domain_id, **(env or {})), "node")
 
 
 def start_bag_play(domain_id: int, bag, *, rate: float = 1.0, wait_for_subscribers: int = 1,
-                   wait_timeout: float = 15.0, restamp: bool = False, topics=None) -> RosProcess:
+                   wait_timeout: float = 15.0, restamp: bool = False, topics=None, qos: str = "reliable",
+                   env: dict | None = None) -> RosProcess:
     cmd = [sys.executable, "-m", "egoreg_ros", "bag", "play", str(bag), "--rate", str(rate),
-           "--wait-for-subscribers", str(wait_for_subscribers), "--wait-timeout", str(wait_timeout)]
+           "--wait-for-subscribers", str(wait_for_subscribers), "--wait-timeout", str(wait_timeout),
+           "--qos", qos]
     if restamp:
         cmd.append("--restamp")
     if topics:
         cmd += ["--topics", *topics]
-    return RosProcess(cmd, ros_env(domain_id), "bag-play")
+    return RosProcess(cmd, ros_env(domain_id, **(env or {})), "bag-play")
 
 
 # ----------------------------------------------------------------------- the AR-app stand-in
@@ -201,6 +205,7 @@ class PoseCollector:
         self.diagnostics: list[ReceivedDiagnostics] = []
         self.path_lengths: list[int] = []
         self.pose_topic = f"/{node_name}/pose"
+        self.node_basename = node_name.rsplit("/", 1)[-1]
         reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -242,7 +247,7 @@ class PoseCollector:
     def _on_diag(self, msg):
         with self.lock:
             for s in msg.status:
-                if s.name.startswith(NODE_NAME):
+                if s.name.startswith(self.node_basename):
                     level = s.level[0] if isinstance(s.level, (bytes, bytearray)) else int(s.level)
                     self.diagnostics.append(ReceivedDiagnostics(level, s.message,
                                                                 {kv.key: kv.value for kv in s.values}))
@@ -291,7 +296,8 @@ class ReplayRun:
 
 def run_replay(bag, params: dict, domain_id: int, *, node_script: str | None = None, env: dict | None = None,
                rate: float = 1.0, restamp: bool = False, startup_timeout: float = 30.0,
-               play_timeout: float = 120.0, settle_s: float = 1.5, stop_signal: int = signal.SIGINT) -> ReplayRun:
+               play_timeout: float = 120.0, settle_s: float = 1.5, stop_signal: int = signal.SIGINT,
+               play_qos: str = "reliable", play_env: dict | None = None) -> ReplayRun:
     """Node + ``egoreg bag play`` in subprocesses, this process collecting like an AR app.
 
     Waits for the node's ~/pose publisher, plays the bag once all played topics have a
@@ -307,7 +313,7 @@ def run_replay(bag, params: dict, domain_id: int, *, node_script: str | None = N
             raise AssertionError("node did not come up\n" + node.log())
         if node.poll() is not None:
             raise AssertionError(f"node exited at start-up with {node.poll()}\n" + node.log())
-        play = start_bag_play(domain_id, bag, rate=rate, restamp=restamp)
+        play = start_bag_play(domain_id, bag, rate=rate, restamp=restamp, qos=play_qos, env=play_env)
         play_rc = play.wait(play_timeout)
         last = [len(collector.poses), time.monotonic()]
 
@@ -340,14 +346,19 @@ def worker_idle(diag: ReceivedDiagnostics) -> bool:
 
 def match_ground_truth(poses: list[ReceivedPose], ground_truth: dict) -> dict:
     """Per published pose with a ground truth of the same stamp: position (m) and rotation (deg) errors."""
-    pos, rot, unmatched = [], [], 0
+    pos, rot, nees, unmatched = [], [], [], 0
     for p in poses:
         gt = ground_truth.get(p.stamp_ns)
         if gt is None:
             unmatched += 1
             continue
-        pos.append(float(np.linalg.norm(p.position - gt[0])))
+        d = p.position - gt[0]
+        pos.append(float(np.linalg.norm(d)))
         rot.append(rotation_angle_deg(quat_to_rotmat(p.qvec), quat_to_rotmat(gt[1])))
+        try:
+            nees.append(float(d @ np.linalg.solve(np.asarray(p.covariance)[:3, :3], d)))
+        except np.linalg.LinAlgError:
+            pass
     n_gt = len(ground_truth)
     return {"position_m": np.array(pos), "rotation_deg": np.array(rot), "unmatched": unmatched,
-            "registered_fraction": len(pos) / n_gt if n_gt else 0.0}
+            "position_nees": np.array(nees), "registered_fraction": len(pos) / n_gt if n_gt else 0.0}
