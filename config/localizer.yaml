@@ -140,6 +140,9 @@
     replenish_below: 0.5
     # Guided matching: search radius around a projected map point (pixels).
     replenish_radius_px: 12.0
+    # Guided matching: Lowe ratio-test threshold (the sift baseline's `ratio` is 0.9 with per-image
+    # verification; guided matching has no such check).
+    replenish_ratio: 0.8
     # Gate: a registration whose position differs from the tracked pose by more than this squared
     # Mahalanobis distance (both covariances; chi^2 3 dof 99.9 %) is held back until a second
     # registration confirms it.

@@ -119,6 +119,8 @@ class LocalizerConfig:
                                 "registration slot replenishes the set from the map around the tracked pose "
                                 "(guided matching) instead of a full registration (0: never).", range=(0.0, 1.0))
     replenish_radius_px: float = _f(12.0, "Guided matching: search radius around a projected map point (pixels).", range=(0.5, 200.0))
+    replenish_ratio: float = _f(0.8, "Guided matching: Lowe ratio-test threshold (the sift baseline's `ratio` is "
+                                "0.9 with per-image verification; guided matching has no such check).", range=(0.0, 1.0))
     gate_mahalanobis: float = _f(16.27, "Gate: a registration whose position differs from the tracked pose by "
                                  "more than this squared Mahalanobis distance (both covariances; chi^2 3 dof "
                                  "99.9 %) is held back until a second registration confirms it.", range=(0.01, 1e6))

@@ -207,7 +207,7 @@ class Localizer:
         desc = desc[first]
         t1 = time.perf_counter()
         q_idx, m_idx = match_projected(feats.keypoints, feats.descriptors, self.map.xyz(ids), desc,
-                                       camera.with_pose(qvec, tvec), radius_px, cfg.ratio)
+                                       camera.with_pose(qvec, tvec), radius_px, cfg.replenish_ratio)
         t["matching"] = time.perf_counter() - t1
         n = len(q_idx)
         if n < max(4, cfg.min_inliers):
