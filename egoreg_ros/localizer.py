@@ -19,6 +19,7 @@ from .map.format import LocalizationMap, MapError
 from .matchers import QueryFrame, matcher_for_config
 from .pose.chance import chance_inlier_ratio
 from .pose.pnp import estimate_absolute_pose
+from .pose.verification import verify_image_matches
 from .frontend.window import track_strongest
 
 log = logging.getLogger(__name__)
@@ -46,6 +47,7 @@ class PoseResult:
     # the PnP inliers (a registered frame's 2D-3D correspondences: what seeds tracking)
     inlier_points2d: np.ndarray | None = None   # (N, 2) query keypoints, OpenCV pixels
     inlier_point_ids: np.ndarray | None = None  # (N,) map point ids
+    verified: list = field(default_factory=list)  # retrieved images that passed verification (when it ran)
 
     @property
     def time_s(self) -> float:
@@ -86,14 +88,10 @@ class Localizer:
             return PoseResult(False, f"too few keypoints ({len(feats)})", timings=_total(t, t0))
         tracks = None
         if self.matcher.needs_tracks and window is not None:
-            if len(window) < 2:
-                return PoseResult(False, f"method {cfg.method} waits for the KLT window: no previous frame yet "
-                                         "(stream start, or the window restarted)", timings=_total(t, t0))
+            # a window of the current frame only (stream start, restart) gives tracks of length 0:
+            # the temporal matcher then matches without its temporal term (matchers/embedding)
             t1 = time.perf_counter()
-            cap = int(self.matcher.conf.get("max_query_keypoints", 0) or 0)
-            if cap < int(self.matcher.conf.get("min_tracked", 0)):
-                cap = 0   # the matcher may shorten its window by survivor counts: track all
-            tracks = track_strongest(window, feats.keypoints, feats.scores, cap)
+            tracks = track_strongest(window, feats.keypoints, feats.scores, self.matcher.track_cap)
             t["tracking"] = time.perf_counter() - t1
         query = QueryFrame(image=image, features=feats, tracks=tracks, name=name)
         self.matcher.check_query(query)
@@ -103,52 +101,86 @@ class Localizer:
         t["retrieval"] = time.perf_counter() - t1
 
         t1 = time.perf_counter()
-        q_idx, p_ids, retrieved = [], [], []
+        per_image, retrieved = [], []
         for i in top:
             db = self.map.db_image(int(i), self.kind)
             retrieved.append(db.name)
             m = self.matcher.match(query, db)
-            if len(m) == 0:
-                continue
             pid = db.point3D_ids[m[:, 1]]
             ok = pid >= 0
-            q_idx.append(m[ok, 0])
-            p_ids.append(pid[ok])
+            per_image.append(ImageMatches(db.name, m[ok, 0], pid[ok]))
         t["matching"] = time.perf_counter() - t1
+        return self.pose_from_matches(feats.keypoints, per_image, camera, intrinsics_known, timings=t, t0=t0)
+
+    def pose_from_matches(self, keypoints: np.ndarray, per_image: list, camera: CameraPose,
+                          intrinsics_known: bool = True, config: LocalizerConfig | None = None,
+                          timings: dict | None = None, t0: float | None = None) -> PoseResult:
+        """The pose from each retrieved image's 2D-3D matches (``ImageMatches``, retrieval order):
+        per-image verification (``verify_min_inliers``; an image that fails contributes nothing),
+        pooling, PnP RANSAC, the inlier floor and the permutation test. ``config`` (default: the
+        localizer's) lets the study command re-decide cached matches under other settings."""
+        cfg = config or self.config
+        t = timings if timings is not None else {}
+        t0 = time.perf_counter() if t0 is None else t0
+        retrieved = [im.name for im in per_image]
+        q_idx, p_ids, verified = [], [], []
+        t1 = time.perf_counter()
+        for im in per_image:
+            if len(im.query_idx) == 0:
+                continue
+            q, pid = im.query_idx, im.point3D_ids
+            if cfg.verify_min_inliers > 0:
+                mask = verify_image_matches(keypoints[q], self.map.xyz(pid), camera, cfg.verify_min_inliers,
+                                            cfg.verify_min_inlier_ratio, cfg.ransac_max_error_px,
+                                            estimate_focal=not intrinsics_known)
+                if mask is None:
+                    continue
+                verified.append(im.name)
+                if cfg.verify_inliers_only:
+                    q, pid = q[mask], pid[mask]
+            q_idx.append(q)
+            p_ids.append(pid)
+        if cfg.verify_min_inliers > 0:
+            t["verification"] = time.perf_counter() - t1
         if not q_idx:
-            return PoseResult(False, "no 2D-3D matches", retrieved=retrieved, timings=_total(t, t0))
+            why = ("no 2D-3D matches" if cfg.verify_min_inliers <= 0 else
+                   f"no retrieved image passed verification (>= {cfg.verify_min_inliers} PnP inliers"
+                   + (f", inlier ratio >= {cfg.verify_min_inlier_ratio:g}" if cfg.verify_min_inlier_ratio else "")
+                   + f", of {len(retrieved)} images)")
+            return PoseResult(False, why, retrieved=retrieved, timings=_total(t, t0), verified=verified)
         pairs = np.unique(np.stack([np.concatenate(q_idx), np.concatenate(p_ids)], axis=1), axis=0)
         n_matches = len(pairs)
         if n_matches < max(4, cfg.min_inliers):
             return PoseResult(False, f"too few 2D-3D matches ({n_matches} < {max(4, cfg.min_inliers)})",
-                              num_matches=n_matches, retrieved=retrieved, timings=_total(t, t0))
+                              num_matches=n_matches, retrieved=retrieved, timings=_total(t, t0), verified=verified)
         t1 = time.perf_counter()
-        est = estimate_absolute_pose(feats.keypoints[pairs[:, 0]], self.map.xyz(pairs[:, 1]), camera,
+        est = estimate_absolute_pose(keypoints[pairs[:, 0]], self.map.xyz(pairs[:, 1]), camera,
                                      max_error_px=cfg.ransac_max_error_px, estimate_focal=not intrinsics_known)
         t["pose"] = time.perf_counter() - t1
         if est is None:
             return PoseResult(False, "PnP RANSAC found no pose", num_matches=n_matches,
-                              retrieved=retrieved, timings=_total(t, t0))
+                              retrieved=retrieved, timings=_total(t, t0), verified=verified)
         if est.num_inliers < cfg.min_inliers:
             return PoseResult(False, f"too few inliers ({est.num_inliers} < {cfg.min_inliers})",
                               num_inliers=est.num_inliers, num_matches=n_matches, retrieved=retrieved,
-                              timings=_total(t, t0))
+                              timings=_total(t, t0), verified=verified)
         chance = None
         if cfg.chance_margin > 0:
             t1 = time.perf_counter()
             ratio = est.num_inliers / n_matches
-            chance = chance_inlier_ratio(feats.keypoints[pairs[:, 0]], self.map.xyz(pairs[:, 1]), est.camera,
+            chance = chance_inlier_ratio(keypoints[pairs[:, 0]], self.map.xyz(pairs[:, 1]), est.camera,
                                          cfg.ransac_max_error_px, decide_at=ratio / cfg.chance_margin)
             t["chance_test"] = time.perf_counter() - t1
             if ratio < cfg.chance_margin * chance:
                 return PoseResult(False, f"not above chance (inlier ratio {ratio:.3f} < {cfg.chance_margin:g} x "
                                          f"{chance:.3f} of randomly re-paired matches)",
                                   num_inliers=est.num_inliers, num_matches=n_matches, retrieved=retrieved,
-                                  timings=_total(t, t0), chance_inlier_ratio=chance)
+                                  timings=_total(t, t0), chance_inlier_ratio=chance, verified=verified)
         inl = est.inlier_mask
         return PoseResult(True, "", est.qvec, est.tvec, est.covariance, est.num_inliers, n_matches,
                           est.camera, retrieved, _total(t, t0), chance,
-                          feats.keypoints[pairs[inl, 0]].astype(np.float32), pairs[inl, 1].astype(np.int64))
+                          keypoints[pairs[inl, 0]].astype(np.float32), pairs[inl, 1].astype(np.int64),
+                          verified=verified)
 
     def localize_guided(self, image: np.ndarray, camera: CameraPose, qvec, tvec, db_names,
                         radius_px: float = 12.0, name: str = "") -> PoseResult:
@@ -175,7 +207,7 @@ class Localizer:
         desc = desc[first]
         t1 = time.perf_counter()
         q_idx, m_idx = match_projected(feats.keypoints, feats.descriptors, self.map.xyz(ids), desc,
-                                       camera.with_pose(qvec, tvec), radius_px, cfg.ratio)
+                                       camera.with_pose(qvec, tvec), radius_px, cfg.replenish_ratio)
         t["matching"] = time.perf_counter() - t1
         n = len(q_idx)
         if n < max(4, cfg.min_inliers):
@@ -192,6 +224,15 @@ class Localizer:
 
 def _fail(reason: str, t: dict, t0: float) -> PoseResult:
     return PoseResult(False, reason, timings=_total(t, t0))
+
+
+@dataclass
+class ImageMatches:
+    """One retrieved database image's 2D-3D matches: query keypoint indices and the 3D point ids
+    of the matched database keypoints (only those with a 3D point)."""
+    name: str
+    query_idx: np.ndarray
+    point3D_ids: np.ndarray
 
 
 def _total(t: dict, t0: float) -> dict:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import importlib
 
-_BENCHMARKS = ["register", "match", "pruning", "replay", "continuous", "soak", "speed", "synth",
+_BENCHMARKS = ["register", "match", "study", "pruning", "replay", "continuous", "soak", "speed", "synth",
                "xfeat_pairs", "xfeat_speed", "xfeat_retrieval", "xfeat_triangulation", "disk_lg"]
 
 

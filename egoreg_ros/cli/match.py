@@ -37,7 +37,9 @@ def register(sub) -> None:
     p.add_argument("--graph-keypoints", type=int, default=0,
                    help="embedding variants: strongest keypoints per image in the graph (default 0: all)")
     LocalizerConfig.add_arguments(p, only={"features", "ratio", "embedding_dim", "context_roi_scale",
-                                           "window_length", "sift_max_keypoints"})
+                                           "window_length", "sift_max_keypoints", "embedding_ratio",
+                                           "kernel_scale", "xfeat_max_size", "xfeat_max_keypoints",
+                                           "lg_min_conf"})
     p.set_defaults(func=run)
 
 
@@ -80,12 +82,12 @@ def write_matches_csv(path, matches: np.ndarray) -> None:
 
 def run(args) -> int:
     from . import CliError
-    from ..matchers import SequenceRequiredError
+    from ..matchers import SequenceRequiredError, matcher_class
     cfg = LocalizerConfig.from_args(args)
     img1, img2 = read_gray(args.image1), read_gray(args.image2)
     previous = None
     if args.sequence:
-        if args.method != "sp_temp":
+        if not matcher_class(args.method).needs_tracks:
             log.warning("--sequence is only used by sp_temp; ignored for %s", args.method)
         else:
             paths = previous_frames(args.sequence, args.image1, cfg.window_length)
