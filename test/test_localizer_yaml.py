@@ -58,3 +58,9 @@ def test_realtime_preset_names_only_known_parameters():
     cfg = LocalizerConfig.from_yaml(path)
     assert cfg.retrieval_top_k == params["retrieval_top_k"] < known["retrieval_top_k"]
     assert cfg.method == known["method"]          # everything else stays the default
+
+
+def test_the_demo_uses_the_shipped_realtime_preset():
+    from egoreg_ros.cli.demo import REALTIME_PRESET
+    from egoreg_ros.config import read_params_file
+    assert read_params_file(YAML.parent / "localizer_realtime.yaml") == REALTIME_PRESET

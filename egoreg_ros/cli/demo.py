@@ -21,6 +21,10 @@ log = logging.getLogger(__name__)
 
 DAY_METHODS = "sift,sp_temp"
 NIGHT_METHODS = "xfeat,sp_temp"
+# config/localizer_realtime.yaml (a test keeps them equal): registration in 0.3 s instead of 1 s
+# of CPU, so that on the 4 s walk, with its head turns, registrations come often enough to seed
+# tracking between the turns
+REALTIME_PRESET = {"retrieval_top_k": 5, "sift_max_keypoints": 1500, "graph_keypoints": 512}
 
 
 def register(sub) -> None:
@@ -35,6 +39,8 @@ def register(sub) -> None:
     p.add_argument("--night-methods", default=NIGHT_METHODS, help=f"methods by night (default: {NIGHT_METHODS})")
     p.add_argument("--frames", type=int, default=0, help="frames per sequence (default: the generator's)")
     p.add_argument("--fresh", action="store_true", help="regenerate the data and rebuild the map")
+    p.add_argument("--config", default=None,
+                   help="parameters YAML for the runs (default: the real-time preset, config/localizer_realtime.yaml)")
     p.set_defaults(func=run)
 
 
@@ -83,8 +89,11 @@ def run(args) -> int:
     split = lambda text: [m.strip() for m in text.split(",") if m.strip()]  # noqa: E731
     plan = {"day": split(args.methods or args.day_methods), "night": split(args.methods or args.night_methods)}
     try:
-        cfgs = {m: LocalizerConfig(map_path=str(map_dir), method=m, track=True) for ms in plan.values() for m in ms}
-    except ValueError as exc:
+        base = LocalizerConfig.from_yaml(args.config).to_dict() if args.config \
+            else {**LocalizerConfig().to_dict(), **REALTIME_PRESET}
+        cfgs = {m: LocalizerConfig(**{**base, "map_path": str(map_dir), "method": m, "track": True}).validate()
+                for ms in plan.values() for m in ms}
+    except (OSError, ValueError) as exc:
         raise CliError(str(exc)) from None
     kinds = sorted({c.feature_kind for c in cfgs.values()} | {"sift"}, key=lambda k: k != "sift")
     if args.fresh or not _map_has(map_dir, kinds):

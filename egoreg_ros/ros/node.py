@@ -93,6 +93,7 @@ FRONTEND_PARAMETERS = frozenset({"pruning_enabled", "pruning_model", "pruning_th
 # the continuous localizer's: it is rebuilt over the same map (tracking restarts)
 CONTINUOUS_PARAMETERS = frozenset({"track", "track_max_points", "track_min_points", "track_noise_px",
                                    "track_drift_m", "track_drift_deg", "replenish_below", "replenish_radius_px",
+                                   "replenish_ratio",
                                    "gate_mahalanobis", "gate_min_position_m", "gate_max_position_m",
                                    "gate_max_rotation_deg", "max_head_speed_m_s", "max_head_rate_deg_s",
                                    "cold_start_confirm", "lost_recovery_s"})
