@@ -70,6 +70,15 @@ class Localizer:
         self.extractor = extractor_for_config(config)
         self.matcher = matcher_for_config(config)
 
+    def warm_up(self) -> "Localizer":
+        """Load what the first registration would otherwise load on the way: the map's arrays for
+        this method's features and the feature model (torch weights, first inference on a small
+        blank image). The continuous localizer's first registration is then as fast as the others."""
+        if hasattr(self.map, "preload"):
+            self.map.preload([self.kind])
+        self.extractor.extract(np.zeros((64, 64), np.uint8))
+        return self
+
     @property
     def needs_tracks(self) -> bool:
         return bool(self.matcher.needs_tracks)

@@ -137,6 +137,8 @@ def register_frames_tracked(localizer: Localizer, frames: Iterable[Frame],
     from .continuous import ContinuousLocalizer
     cfg = localizer.config
     cl = continuous or ContinuousLocalizer(localizer, replace(cfg, track=True))
+    if hasattr(localizer, "warm_up"):
+        localizer.warm_up()      # as the node does at start-up: the first registration is not slower
     min_period = 1.0 / cfg.max_registration_rate if cfg.max_registration_rate > 0 else 0.0
     inflight = None          # (due stamp, JobResult)
     last_start = -float("inf")

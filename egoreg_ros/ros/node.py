@@ -180,6 +180,8 @@ class LocalizerNode(Node):
         self.localizer = self._localizer_factory(cfg)
         self.frontend = self._frontend_factory(cfg)
         self._epoch = 0                    # +1 on a map swap and on ~/reset: older results are dropped
+        if cfg.track and hasattr(self.localizer, "warm_up"):
+            self.localizer.warm_up()       # the first registration as fast as the others
         self._make_continuous()
         self._inflight_epoch = 0           # the epoch the worker's current registration started in
         self._map_lock = threading.Lock()  # the background map load's state
