@@ -186,6 +186,7 @@ def _egoreg(*args):
                           cwd=str(REPO), timeout=120)
 
 
+@pytest.mark.slow
 def test_cli_bag_write_and_info(tmp_path):
     frames, cams = _scene(4)
     (tmp_path / "imgs").mkdir()

@@ -4,12 +4,14 @@ import json
 
 import cv2
 import numpy as np
+import pytest
 
 from egoreg_ros.cli import main
 
 from _embedding_scene import warped_night_pair
 
 
+@pytest.mark.slow
 def test_bench_match_scores_a_pair_against_its_ground_truth(tmp_path):
     day, night_img, H = warped_night_pair()
     d = tmp_path / "pairs" / "WGLBS_synthetic"

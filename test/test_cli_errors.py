@@ -50,6 +50,7 @@ def _names(tmp_path, *names):
     return p
 
 
+@pytest.mark.slow
 def test_every_command_has_help():
     for cmd in (["--help"], ["map", "build", "--help"], ["map", "info", "--help"], ["register", "--help"],
                 ["eval", "--help"], ["bench", "--help"]):
@@ -57,6 +58,7 @@ def test_every_command_has_help():
         assert r.returncode == 0 and "usage:" in r.stdout, (cmd, r.stderr)
 
 
+@pytest.mark.slow
 def test_map_build_bad_inputs(tmp_path, photos):
     assert_clean_error(egoreg("map", "build", "--images", tmp_path / "nope", "--out", tmp_path / "m"),
                        "image folder not found")

@@ -104,6 +104,7 @@ def test_cameras_csv_header_only_binary_and_foreign_files(tmp_path):
     assert read_cameras_csv(p)["00.png"].fx == 100.0    # a good file still reads
 
 
+@pytest.mark.slow
 def test_commands_refuse_bad_intrinsics_with_one_line(tmp_path, tiny_map, photos):
     cams = tmp_path / "cams.csv"
     cams.write_text(HEADER + "".join(f"{i:02d}.png,160,120,-100,100,79.5,59.5,1,0,0,0,0,0,0\n" for i in range(3)))
@@ -205,6 +206,7 @@ def test_damaged_array_inside_a_map_is_a_clear_error(tmp_path, tiny_map, photos,
 
 
 # ---------------------------------------------------------------- output that cannot be written
+@pytest.mark.slow
 def test_out_a_directory_read_only_or_full(tmp_path, tiny_map, photos, monkeypatch):
     d = tmp_path / "outdir"
     d.mkdir()
@@ -265,6 +267,7 @@ def _write(p: Path, text: str) -> Path:
 
 
 # ---------------------------------------------------------------- a reader that goes away
+@pytest.mark.slow
 def test_map_info_into_a_closed_pipe_exits_quietly(tiny_map):
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
     for _ in range(3):
@@ -281,6 +284,7 @@ def test_map_info_into_a_closed_pipe_exits_quietly(tiny_map):
 
 
 # ---------------------------------------------------------------- messages that said the wrong thing
+@pytest.mark.slow
 def test_messages_name_the_actual_problem(tmp_path, tiny_map, photos):
     out = tmp_path / "p.csv"
     empty = _write(tmp_path / "empty.txt", "# nothing\n")

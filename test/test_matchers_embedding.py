@@ -64,6 +64,7 @@ def _repeated_tiles(seed, tile=28, reps=40):
     return img
 
 
+@pytest.mark.slow
 def test_context_term_makes_eq4_better_than_torki_on_repeated_structure():
     """Eq. 4 differs from Torki et al. only by the context affinity R. On a scene with repeated
     patches, eq4 must beat torki, and eq4 fed the database contexts of other keypoints (rows
@@ -89,6 +90,7 @@ def test_context_term_makes_eq4_better_than_torki_on_repeated_structure():
     assert totals["eq4"] >= totals["eq4_permuted"] + 30, totals
 
 
+@pytest.mark.slow
 def test_real_image_pair(shared_data):
     """A real facade warped + darkened. Measured: torki 46% of the oracle at 66% precision,
     eq4 49% / 66%, sp 39% / 77% (sift 55% / 78%): repeated windows make this harder."""

@@ -422,6 +422,7 @@ def test_night_frames_are_darker_and_noisier(synthetic_scene):
         assert b.mean() < 0.6 * a.mean()
 
 
+@pytest.mark.slow
 def test_deterministic_for_a_seed_and_different_for_another(tmp_path):
     a = generate(tmp_path / "a", seed=11, preset="small", workers=2, **TINY)
     b = generate(tmp_path / "b", seed=11, preset="small", workers=1, **TINY)     # in-process

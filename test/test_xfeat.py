@@ -172,6 +172,7 @@ def test_network_input_size():
     assert xf.network_input_size(1024, 683, 0) == (1024, 672)
 
 
+@pytest.mark.slow
 def test_thread_count_takes_effect_and_is_restored(matchers):
     seen = []
     hook = xf.load_xfeat().net.register_forward_hook(lambda *a: seen.append(torch.get_num_threads()))
@@ -194,6 +195,7 @@ def test_thread_count_takes_effect_and_is_restored(matchers):
 
 
 # ------------------------------------------------------------------ matching
+@pytest.mark.slow
 @pytest.mark.parametrize("method, bar", [("xfeat", 0.65), ("xfeat_lg", 0.9)])
 def test_matches_follow_homography_on_texture(extractor, matchers, method, bar):
     a = texture()
@@ -207,6 +209,7 @@ def test_matches_follow_homography_on_texture(extractor, matchers, method, bar):
     assert frac_other < 0.05
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method, bar", [("xfeat", 0.5), ("xfeat_lg", 0.75)])
 def test_matches_follow_homography_on_real_image(shared_data, extractor, matchers, method, bar):
     a = read_gray(require_data(shared_data / "registration" / "castle-P30" / "images" / "0000.jpg"))
