@@ -233,7 +233,8 @@ def test_out_a_directory_read_only_or_full(tmp_path, tiny_map, photos, monkeypat
 
 def test_a_failed_row_write_leaves_every_earlier_row_whole(tmp_path, caplog):
     """Disk full in the middle of a row: the file is cut back to the rows before it; a row cut
-    short anyway (a crash) is skipped by the reader with a warning, not counted as registered."""
+    short anyway (a crash: 44 cells) is skipped by the reader with a warning, not counted as registered."""
+    from egoreg_ros.io.poses import POSE_COLUMNS
     path = tmp_path / "p.csv"
     cam = read_cameras_csv(_write(tmp_path / "c.csv", HEADER + GOOD))["00.png"]
     w = PoseLogWriter(path)
@@ -258,7 +259,7 @@ def test_a_failed_row_write_leaves_every_earlier_row_whole(tmp_path, caplog):
     with caplog.at_level("WARNING"):
         rows = read_poses_csv(path)
     assert list(rows) == ["a", "b"]
-    assert "skipping a malformed row (44 cells, the header has 54)" in caplog.text
+    assert f"skipping a malformed row (44 cells, the header has {len(POSE_COLUMNS)})" in caplog.text
 
 
 def _write(p: Path, text: str) -> Path:

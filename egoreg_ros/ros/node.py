@@ -174,6 +174,7 @@ class LocalizerNode(Node):
         self._path = deque(maxlen=cfg.path_max_length)
         self._path_lock = threading.Lock()
         self._path_published = -float("inf")
+        self._path_unsent = None          # header of the newest pose the throttled path lacks
         self._localizer_factory = localizer_factory or default_localizer_factory
         self._frontend_factory = frontend_factory or default_frontend_factory
         # the map and the models: may raise (missing map...) before anything is subscribed
@@ -196,6 +197,7 @@ class LocalizerNode(Node):
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
+        self.create_timer(PATH_PERIOD_S, self._flush_path)
         self._log_startup()
         self._warn_unknown_parameters()
 
@@ -444,6 +446,7 @@ class LocalizerNode(Node):
             self.frontend.reset()
         with self._path_lock:
             self._path.clear()
+            self._path_unsent = None
 
     def _on_reload_map(self, request, response):
         """~/reload_map: load map_path again, in the background; the current map serves until then."""
@@ -565,9 +568,21 @@ class LocalizerNode(Node):
             now = time.monotonic()
             if not self.config.track or now - self._path_published >= PATH_PERIOD_S:
                 self._path_published = now
+                self._path_unsent = None
                 self.path_pub.publish(self._path_msg(msg.header))
+            else:
+                self._path_unsent = msg.header       # sent by _flush_path within PATH_PERIOD_S
         if self._tf_pub is not None and cfg.publish_tf:
             self._publish_tf(msg, cfg.base_frame_id or cfg.camera_frame_id or frame_id or "camera")
+
+    def _flush_path(self) -> None:
+        """The throttled path's trailing update: without it the latched path would lack the
+        poses published within PATH_PERIOD_S of the previous path until another pose came."""
+        with self._path_lock:
+            header, self._path_unsent = self._path_unsent, None
+            if header is not None:
+                self._path_published = time.monotonic()
+                self.path_pub.publish(self._path_msg(header))
 
     def _publish_tf(self, pose, child: str) -> None:
         """map -> child (the base or camera frame), or map -> odom when odom -> base is known."""
