@@ -261,13 +261,14 @@ class LocalizerConfig:
                 continue
             flag = "--" + f.name.replace("_", "-")
             default = f.default if f.default is not MISSING else None
+            text = f.metadata["help"].replace("%", "%%")     # argparse %-formats help strings
             if isinstance(default, bool):
                 parser.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction,
-                                    default=None, help=f"{f.metadata['help']} (default: {default})")
+                                    default=None, help=f"{text} (default: {default})")
             else:
                 parser.add_argument(flag, dest=f.name, type=type(default), default=None,
                                     choices=f.metadata.get("choices"),
-                                    help=f"{f.metadata['help']} (default: {default!r})")
+                                    help=f"{text} (default: {default!r})")
 
     @classmethod
     def from_args(cls, args: argparse.Namespace, base: "LocalizerConfig | None" = None,
