@@ -58,6 +58,24 @@ def test_every_command_has_help():
         assert r.returncode == 0 and "usage:" in r.stdout, (cmd, r.stderr)
 
 
+def test_every_subcommand_formats_its_help():
+    """In-process, every (sub)command's --help text formats (a '%' in a help string once made
+    `egoreg register --help` a traceback)."""
+    import argparse
+    from egoreg_ros.cli import build_parser
+
+    def walk(parser, path):
+        text = parser.format_help()
+        assert "usage:" in text, path
+        n = 1
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for name, sub in action.choices.items():
+                    n += walk(sub, path + [name])
+        return n
+    assert walk(build_parser(), ["egoreg"]) > 20
+
+
 @pytest.mark.slow
 def test_map_build_bad_inputs(tmp_path, photos):
     assert_clean_error(egoreg("map", "build", "--images", tmp_path / "nope", "--out", tmp_path / "m"),
