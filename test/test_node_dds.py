@@ -73,7 +73,12 @@ def test_poses_carry_image_stamps_and_match_ground_truth(tmp_path, ros_domain):
     # (a 5-deep queue), never may the node publish a wrong pose or lose count of one
     pushed = [st for st, _, _ in rec.pushed]
     assert pushed and not rec.push_failed, run.node_log
-    assert set(pushed) <= set(stamps[first_info:]) - {stamps[odd]}   # never a frame without intrinsics
+    # Which frames wait for the first CameraInfo depends on the order in which the executor takes
+    # the two topics' callbacks: on a loaded machine an image stamped before the first CameraInfo
+    # may be taken after it, and then uses it (a stress pass failed on this). Load-independent:
+    # the undecodable frame never reaches the front end, every frame that does is registered with
+    # the CameraInfo's fx (FAKE_EXPECT_FX: none failed), and the counts below add up.
+    assert set(pushed) <= set(stamps) - {stamps[odd]}
     for st, tag, _ in rec.pushed:
         assert stamps[tag] == st                                      # the image of that stamp
 
