@@ -70,7 +70,7 @@ def test_poses_carry_image_stamps_and_match_ground_truth(tmp_path, ros_domain):
     assert "Traceback" not in run.node_log
     rec = read_record(record)
     # what the node received is what these assertions are about: a loaded machine may lose frames
-    # (a 5-deep queue), never may the node publish a wrong pose or lose count of one
+    # (a bounded queue), never may the node publish a wrong pose or lose count of one
     pushed = [st for st, _, _ in rec.pushed]
     assert pushed and not rec.push_failed, run.node_log
     # Which frames wait for the first CameraInfo depends on the order in which the executor takes
