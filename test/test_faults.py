@@ -104,6 +104,7 @@ def test_cameras_csv_header_only_binary_and_foreign_files(tmp_path):
     assert read_cameras_csv(p)["00.png"].fx == 100.0    # a good file still reads
 
 
+@pytest.mark.slow
 def test_commands_refuse_bad_intrinsics_with_one_line(tmp_path, tiny_map, photos):
     cams = tmp_path / "cams.csv"
     cams.write_text(HEADER + "".join(f"{i:02d}.png,160,120,-100,100,79.5,59.5,1,0,0,0,0,0,0\n" for i in range(3)))
@@ -205,6 +206,7 @@ def test_damaged_array_inside_a_map_is_a_clear_error(tmp_path, tiny_map, photos,
 
 
 # ---------------------------------------------------------------- output that cannot be written
+@pytest.mark.slow
 def test_out_a_directory_read_only_or_full(tmp_path, tiny_map, photos, monkeypatch):
     d = tmp_path / "outdir"
     d.mkdir()
@@ -231,7 +233,8 @@ def test_out_a_directory_read_only_or_full(tmp_path, tiny_map, photos, monkeypat
 
 def test_a_failed_row_write_leaves_every_earlier_row_whole(tmp_path, caplog):
     """Disk full in the middle of a row: the file is cut back to the rows before it; a row cut
-    short anyway (a crash) is skipped by the reader with a warning, not counted as registered."""
+    short anyway (a crash: 44 cells) is skipped by the reader with a warning, not counted as registered."""
+    from egoreg_ros.io.poses import POSE_COLUMNS
     path = tmp_path / "p.csv"
     cam = read_cameras_csv(_write(tmp_path / "c.csv", HEADER + GOOD))["00.png"]
     w = PoseLogWriter(path)
@@ -256,7 +259,7 @@ def test_a_failed_row_write_leaves_every_earlier_row_whole(tmp_path, caplog):
     with caplog.at_level("WARNING"):
         rows = read_poses_csv(path)
     assert list(rows) == ["a", "b"]
-    assert "skipping a malformed row (44 cells, the header has 54)" in caplog.text
+    assert f"skipping a malformed row (44 cells, the header has {len(POSE_COLUMNS)})" in caplog.text
 
 
 def _write(p: Path, text: str) -> Path:
@@ -265,6 +268,7 @@ def _write(p: Path, text: str) -> Path:
 
 
 # ---------------------------------------------------------------- a reader that goes away
+@pytest.mark.slow
 def test_map_info_into_a_closed_pipe_exits_quietly(tiny_map):
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
     for _ in range(3):
@@ -281,6 +285,7 @@ def test_map_info_into_a_closed_pipe_exits_quietly(tiny_map):
 
 
 # ---------------------------------------------------------------- messages that said the wrong thing
+@pytest.mark.slow
 def test_messages_name_the_actual_problem(tmp_path, tiny_map, photos):
     out = tmp_path / "p.csv"
     empty = _write(tmp_path / "empty.txt", "# nothing\n")
