@@ -130,7 +130,7 @@
     track_noise_px: 1.0
     # Position drift of tracking (m per sqrt(s) since the last registration) added to the
     # covariance.
-    track_drift_m: 0.05
+    track_drift_m: 0.02
     # Rotation drift of tracking (deg per sqrt(s) since the last registration) added to the
     # covariance.
     track_drift_deg: 1.0

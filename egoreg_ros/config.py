@@ -111,7 +111,7 @@ class LocalizerConfig:
                                "inliers, then replenished from the map).", range=(4, 10000))
     track_min_points: int = _f(12, "Tracking is lost below this many PnP inliers.", range=(4, 10000))
     track_noise_px: float = _f(1.0, "Tracked-point noise (pixels, 1 sigma) that scales a tracked pose's covariance.", range=(0.01, 100.0))
-    track_drift_m: float = _f(0.05, "Position drift of tracking (m per sqrt(s) since the last registration) "
+    track_drift_m: float = _f(0.02, "Position drift of tracking (m per sqrt(s) since the last registration) "
                               "added to the covariance.", range=(0.0, 100.0))
     track_drift_deg: float = _f(1.0, "Rotation drift of tracking (deg per sqrt(s) since the last registration) "
                                 "added to the covariance.", range=(0.0, 180.0))

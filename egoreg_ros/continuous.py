@@ -322,8 +322,10 @@ class ContinuousLocalizer:
                 if jr.kind == "register":
                     self._last_db_names = list(res.retrieved)
         self.counts[f"reg_{jr.verdict}"] += 1
-        if jr.verdict in ("confirmed",) and jr.reason:
-            log.warning("frame %s: %s", job.name or job.seq, jr.reason)
+        if jr.verdict == "confirmed" and jr.reason.startswith("two registrations agree against tracking"):
+            log.warning("frame %s: %s", job.name or job.seq, jr.reason)    # a jump: worth a warning
+        elif jr.verdict in ("confirmed", "provisional", "recovered"):
+            log.info("frame %s: registration %s%s", job.name or job.seq, jr.verdict, f" ({jr.reason})" if jr.reason else "")
         return jr
 
     def _judge(self, kind: str, seq: int, reg: WorldPose) -> tuple[str, str]:

@@ -136,7 +136,8 @@ def run(args) -> int:
                     def keep(row, o, _track=track_s, _parts=parts, _gt=gt, _scored=scored):
                         if o is None:
                             return
-                        _track.append(o.track_time_s)
+                        if o.has_pose or o.source == "gated":   # frames the tracker worked on
+                            _track.append(o.track_time_s)
                         if o.has_pose and o.covariance_unit is not None and row.name in _gt \
                                 and (_scored is None or row.name in _scored):
                             d = row.camera.center - _gt[row.name].center
