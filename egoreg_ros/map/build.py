@@ -68,13 +68,52 @@ def _recon_camera_to_pose(name: str, cam, cam_from_world) -> CameraPose:
 
 def build_map(images_dir, out, names_file=None, cameras_csv=None, align_csv=None,
               options: MapBuildOptions | None = None, overwrite: bool = False) -> Path:
-    import pycolmap
-
+    """Photos -> a map folder, in five stages (each a function below, each timed): extract
+    (SIFT per photo), match (COLMAP database + pair matching and verification), reconstruct
+    (incremental SfM), align (to ground-truth cameras, optional), write (per-image data, XFeat
+    points, retrieval indexes, the manifest)."""
     opts = options or MapBuildOptions()
     images_dir = Path(images_dir)
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
     names = list_images(images_dir, names_file)
+    known_cams, gt_cams = _check_inputs(images_dir, names, names_file, cameras_csv, align_csv, opts)
+    log.info("building a map from %d images in %s", len(names), images_dir)
+
+    with MapWriter(out, overwrite=overwrite) as writer, tempfile.TemporaryDirectory(prefix="egoreg-sfm-") as work:
+        work = Path(work)
+        t0 = time.perf_counter()
+        feats, grays, names = extract(images_dir, names, known_cams, opts)
+        timings["features_s"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        db_path = work / "database.db"
+        method = match(db_path, images_dir, names, feats, known_cams, opts, work)
+        timings["matching_s"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        rec, attempt, reg_names = reconstruct(db_path, images_dir, work, names, known_cams is not None, opts)
+        timings["mapping_s"] = time.perf_counter() - t0
+
+        alignment = None
+        if gt_cams is not None:
+            alignment = _align(rec, gt_cams)
+            log.info("aligned to %s: centre RMS %.3f m, median rotation %.2f deg over %d cameras",
+                     align_csv, alignment["center_rms_m"], alignment.get("rotation_median_deg", float("nan")),
+                     alignment["cameras"])
+
+        path = write(writer, rec, reg_names, names, feats, grays, opts, timings, t_start, attempt, method,
+                     alignment, params={**asdict(opts), "images": str(images_dir),
+                                        "cameras": str(cameras_csv) if cameras_csv else None,
+                                        "intrinsics": "fixed from cameras file" if known_cams is not None
+                                        else "estimated (SfM)",
+                                        "align": str(align_csv) if align_csv else None})
+    log.info("map written to %s in %.1f s", path, timings["total_s"])
+    return path
+
+
+def _check_inputs(images_dir: Path, names: list, names_file, cameras_csv, align_csv, opts: MapBuildOptions):
+    """(intrinsics by name or None, ground-truth cameras or None); InputError on bad input."""
     unknown = [k for k in opts.features if k not in FEATURE_KINDS]
     if unknown or "sift" not in opts.features:
         raise InputError(f"--features must include sift (the SfM runs on it); unknown: {unknown}")
@@ -90,167 +129,164 @@ def build_map(images_dir, out, names_file=None, cameras_csv=None, align_csv=None
     if len(names) < 2:
         raise InputError(f"a map needs at least 2 overlapping photos, {images_dir} has {len(names)}"
                          + (" listed" if names_file else ""))
-    log.info("building a map from %d images in %s", len(names), images_dir)
+    return known_cams, gt_cams
 
-    with MapWriter(out, overwrite=overwrite) as writer, tempfile.TemporaryDirectory(prefix="egoreg-sfm-") as work:
-        work = Path(work)
-        # ---------------------------------------------------------- features
-        t0 = time.perf_counter()
-        sift = get_extractor("sift", max_keypoints=opts.sift_max_keypoints)
-        feats, grays = {}, {}
-        for i, n in enumerate(list(names)):
-            try:
-                g = read_gray(images_dir / n)
-            except InputError as exc:    # one unreadable photo costs that photo, not the build
-                log.warning("skipping %s: %s", n, exc)
-                names.remove(n)
-                continue
-            if known_cams is not None and (g.shape[1], g.shape[0]) != (known_cams[n].width, known_cams[n].height):
-                raise InputError(f"{n}: image is {g.shape[1]}x{g.shape[0]} but cameras file says "
-                                 f"{known_cams[n].width}x{known_cams[n].height}")
-            feats[n] = sift.extract(g)
-            grays[n] = g  # for XFeat and the matchers' precomputed database extras
-            if (i + 1) % 10 == 0 or i + 1 == len(names):
-                log.info("  SIFT: %d/%d images (%d keypoints in the last)", i + 1, len(names), len(feats[n]))
-        if len(names) < 2:
-            raise InputError(f"a map needs at least 2 readable photos, {images_dir} has {len(names)}")
-        timings["features_s"] = time.perf_counter() - t0
 
-        # ---------------------------------------------------------- database
-        db_path = work / "database.db"
-        reader = pycolmap.ImageReaderOptions()
-        mode = pycolmap.CameraMode.SINGLE if opts.single_camera else pycolmap.CameraMode.PER_IMAGE
-        if known_cams is not None:
-            groups = {_intrinsics_key(known_cams[n]) for n in names}
-            if len(groups) == 1:
-                mode = pycolmap.CameraMode.SINGLE
-            reader.camera_model = "PINHOLE"
-        pycolmap.Database.open(db_path).close()  # import_images needs an existing database
-        pycolmap.import_images(db_path, images_dir, mode, names, reader)
-        db = pycolmap.Database.open(db_path)
+def extract(images_dir: Path, names: list, known_cams, opts: MapBuildOptions):
+    """Stage 1: SIFT per photo -> (features by name, grey images by name, the readable names)."""
+    sift = get_extractor("sift", max_keypoints=opts.sift_max_keypoints)
+    feats, grays, names = {}, {}, list(names)
+    for i, n in enumerate(list(names)):
         try:
-            images = {im.name: im for im in db.read_all_images()}
-            done_cams = set()
-            for n in names:
-                im = images[n]
-                if known_cams is not None and im.camera_id not in done_cams:
-                    c = known_cams[n]
-                    cam = db.read_camera(im.camera_id)
-                    cam.model = "PINHOLE"
-                    cam.params = [c.fx, c.fy, c.cx + COLMAP_PIXEL_OFFSET, c.cy + COLMAP_PIXEL_OFFSET]
-                    cam.has_prior_focal_length = True
-                    db.update_camera(cam)
-                    done_cams.add(im.camera_id)
-                f = feats[n]
-                kp = np.column_stack([f.keypoints + COLMAP_PIXEL_OFFSET, f.scales, f.orientations]).astype(np.float32)
-                db.write_keypoints(im.image_id, kp)
-                db.write_descriptors(im.image_id, pycolmap.FeatureDescriptors(
-                    pycolmap.FeatureExtractorType.SIFT, to_colmap_uint8(f.descriptors)))
-        finally:
-            db.close()
+            g = read_gray(images_dir / n)
+        except InputError as exc:    # one unreadable photo costs that photo, not the build
+            log.warning("skipping %s: %s", n, exc)
+            names.remove(n)
+            continue
+        if known_cams is not None and (g.shape[1], g.shape[0]) != (known_cams[n].width, known_cams[n].height):
+            raise InputError(f"{n}: image is {g.shape[1]}x{g.shape[0]} but cameras file says "
+                             f"{known_cams[n].width}x{known_cams[n].height}")
+        feats[n] = sift.extract(g)
+        grays[n] = g  # for XFeat and the matchers' precomputed database extras
+        if (i + 1) % 10 == 0 or i + 1 == len(names):
+            log.info("  SIFT: %d/%d images (%d keypoints in the last)", i + 1, len(names), len(feats[n]))
+    if len(names) < 2:
+        raise InputError(f"a map needs at least 2 readable photos, {images_dir} has {len(names)}")
+    return feats, grays, names
 
-        # ---------------------------------------------------------- matching
+
+def _write_database(db_path: Path, images_dir: Path, names: list, feats: dict, known_cams, opts: MapBuildOptions):
+    import pycolmap
+    reader = pycolmap.ImageReaderOptions()
+    mode = pycolmap.CameraMode.SINGLE if opts.single_camera else pycolmap.CameraMode.PER_IMAGE
+    if known_cams is not None:
+        groups = {_intrinsics_key(known_cams[n]) for n in names}
+        if len(groups) == 1:
+            mode = pycolmap.CameraMode.SINGLE
+        reader.camera_model = "PINHOLE"
+    pycolmap.Database.open(db_path).close()  # import_images needs an existing database
+    pycolmap.import_images(db_path, images_dir, mode, names, reader)
+    db = pycolmap.Database.open(db_path)
+    try:
+        images = {im.name: im for im in db.read_all_images()}
+        done_cams = set()
+        for n in names:
+            im = images[n]
+            if known_cams is not None and im.camera_id not in done_cams:
+                c = known_cams[n]
+                cam = db.read_camera(im.camera_id)
+                cam.model = "PINHOLE"
+                cam.params = [c.fx, c.fy, c.cx + COLMAP_PIXEL_OFFSET, c.cy + COLMAP_PIXEL_OFFSET]
+                cam.has_prior_focal_length = True
+                db.update_camera(cam)
+                done_cams.add(im.camera_id)
+            f = feats[n]
+            kp = np.column_stack([f.keypoints + COLMAP_PIXEL_OFFSET, f.scales, f.orientations]).astype(np.float32)
+            db.write_keypoints(im.image_id, kp)
+            db.write_descriptors(im.image_id, pycolmap.FeatureDescriptors(
+                pycolmap.FeatureExtractorType.SIFT, to_colmap_uint8(f.descriptors)))
+    finally:
+        db.close()
+
+
+def match(db_path: Path, images_dir: Path, names: list, feats: dict, known_cams, opts: MapBuildOptions,
+          work: Path) -> str:
+    """Stage 2: the COLMAP database (cameras, keypoints, descriptors), then pair matching and
+    two-view verification; returns the pairing mode used."""
+    import pycolmap
+    _write_database(db_path, images_dir, names, feats, known_cams, opts)
+    method = opts.matching
+    if method == "auto":
+        method = "exhaustive" if len(names) <= opts.exhaustive_max_images else "retrieval"
+    mopt = pycolmap.FeatureMatchingOptions()
+    mopt.num_threads = opts.num_threads
+    mopt.use_gpu = False
+    log.info("matching image pairs (%s)", method)
+    if method == "exhaustive":
+        pycolmap.match_exhaustive(db_path, matching_options=mopt, device=pycolmap.Device.cpu)
+    elif method == "sequential":
+        popt = pycolmap.SequentialPairingOptions()
+        popt.overlap = opts.sequential_overlap
+        pycolmap.match_sequential(db_path, matching_options=mopt, pairing_options=popt,
+                                  device=pycolmap.Device.cpu)
+    elif method == "retrieval":
+        pairs_file = work / "pairs.txt"
+        _write_retrieval_pairs(pairs_file, names, [feats[n].descriptors for n in names],
+                               opts.retrieval_pairs, opts.seed)
+        popt = pycolmap.ImportedPairingOptions()
+        popt.match_list_path = str(pairs_file)
+        pycolmap.match_image_pairs(db_path, matching_options=mopt, pairing_options=popt,
+                                   device=pycolmap.Device.cpu)
+    else:
+        raise InputError(f"unknown matching mode {opts.matching!r}")
+    return method
+
+
+def reconstruct(db_path: Path, images_dir: Path, work: Path, names: list, fixed: bool, opts: MapBuildOptions):
+    """Stage 3: incremental SfM -> (reconstruction, initialisation used, registered names)."""
+    rec, attempt = _incremental_mapping(db_path, images_dir, work, len(names), fixed, opts)
+    reg_names = sorted(rec.images[i].name for i in rec.reg_image_ids())
+    log.info("reconstruction: %d/%d images registered, %d 3D points (%s initialisation)",
+             len(reg_names), len(names), rec.num_points3D(), attempt)
+    if len(reg_names) < 2:
+        raise MapError("structure from motion failed: fewer than 2 images registered; check that the "
+                       "photos overlap and are sharp")
+    return rec, attempt, reg_names
+
+
+def write(writer: MapWriter, rec, reg_names: list, names: list, feats: dict, grays: dict, opts: MapBuildOptions,
+          timings: dict, t_start: float, attempt: str, method: str, alignment, params: dict) -> Path:
+    """Stage 5 (after the optional alignment, stage 4): per-image data (cameras, keypoints with
+    their 3D point ids), XFeat points triangulated at the SfM poses, retrieval indexes, manifest."""
+    db_cams, point_ids = [], {}
+    for n in reg_names:
+        im = rec.find_image_with_name(n)
+        db_cams.append(_recon_camera_to_pose(n, rec.cameras[im.camera_id], im.cam_from_world()))
+        pid = np.full(len(feats[n]), -1, np.int64)
+        for j, p2 in enumerate(im.points2D):
+            if p2.has_point3D():
+                pid[j] = p2.point3D_id
+        point_ids[n] = pid
+    ids = np.array(sorted(rec.point3D_ids()), np.int64)
+    xyz = np.array([rec.points3D[int(i)].xyz for i in ids], np.float64).reshape(-1, 3)
+    track = np.array([rec.points3D[int(i)].track.length() for i in ids], np.int64)
+
+    kinds = {"sift": ([feats[n] for n in reg_names], [point_ids[n] for n in reg_names])}
+    xfeat_stats = None
+    if "xfeat" in opts.features:
         t0 = time.perf_counter()
-        method = opts.matching
-        if method == "auto":
-            method = "exhaustive" if len(names) <= opts.exhaustive_max_images else "retrieval"
-        mopt = pycolmap.FeatureMatchingOptions()
-        mopt.num_threads = opts.num_threads
-        mopt.use_gpu = False
-        log.info("matching image pairs (%s)", method)
-        if method == "exhaustive":
-            pycolmap.match_exhaustive(db_path, matching_options=mopt, device=pycolmap.Device.cpu)
-        elif method == "sequential":
-            popt = pycolmap.SequentialPairingOptions()
-            popt.overlap = opts.sequential_overlap
-            pycolmap.match_sequential(db_path, matching_options=mopt, pairing_options=popt,
-                                      device=pycolmap.Device.cpu)
-        elif method == "retrieval":
-            pairs_file = work / "pairs.txt"
-            _write_retrieval_pairs(pairs_file, names, [feats[n].descriptors for n in names],
-                                   opts.retrieval_pairs, opts.seed)
-            popt = pycolmap.ImportedPairingOptions()
-            popt.match_list_path = str(pairs_file)
-            pycolmap.match_image_pairs(db_path, matching_options=mopt, pairing_options=popt,
-                                       device=pycolmap.Device.cpu)
-        else:
-            raise InputError(f"unknown matching mode {opts.matching!r}")
-        timings["matching_s"] = time.perf_counter() - t0
+        xf, xpid, xxyz, xtrack, xfeat_stats = _xfeat_points(rec, reg_names, grays, opts,
+                                                            first_id=int(ids.max(initial=0)) + 1)
+        kinds["xfeat"] = ([xf[n] for n in reg_names], [xpid[n] for n in reg_names])
+        ids = np.concatenate([ids, np.arange(len(xxyz), dtype=np.int64) + int(ids.max(initial=0)) + 1])
+        xyz = np.concatenate([xyz, xxyz])
+        track = np.concatenate([track, xtrack])
+        timings["xfeat_s"] = time.perf_counter() - t0
 
-        # ---------------------------------------------------------- mapping
-        t0 = time.perf_counter()
-        rec, attempt = _incremental_mapping(db_path, images_dir, work, len(names), known_cams is not None, opts)
-        timings["mapping_s"] = time.perf_counter() - t0
-        reg_names = sorted(rec.images[i].name for i in rec.reg_image_ids())
-        log.info("reconstruction: %d/%d images registered, %d 3D points (%s initialisation)",
-                 len(reg_names), len(names), rec.num_points3D(), attempt)
-        if len(reg_names) < 2:
-            raise MapError("structure from motion failed: fewer than 2 images registered; check that the "
-                           "photos overlap and are sharp")
-
-        # ---------------------------------------------------------- alignment
-        alignment = None
-        if gt_cams is not None:
-            alignment = _align(rec, gt_cams)
-            log.info("aligned to %s: centre RMS %.3f m, median rotation %.2f deg over %d cameras",
-                     align_csv, alignment["center_rms_m"], alignment.get("rotation_median_deg", float("nan")),
-                     alignment["cameras"])
-
-        # ---------------------------------------------------------- per-image data
-        db_cams, point_ids = [], {}
-        for n in reg_names:
-            im = rec.find_image_with_name(n)
-            db_cams.append(_recon_camera_to_pose(n, rec.cameras[im.camera_id], im.cam_from_world()))
-            pid = np.full(len(feats[n]), -1, np.int64)
-            for j, p2 in enumerate(im.points2D):
-                if p2.has_point3D():
-                    pid[j] = p2.point3D_id
-            point_ids[n] = pid
-        ids = np.array(sorted(rec.point3D_ids()), np.int64)
-        xyz = np.array([rec.points3D[int(i)].xyz for i in ids], np.float64).reshape(-1, 3)
-        track = np.array([rec.points3D[int(i)].track.length() for i in ids], np.int64)
-
-        kinds = {"sift": ([feats[n] for n in reg_names], [point_ids[n] for n in reg_names])}
-        xfeat_stats = None
-        if "xfeat" in opts.features:
-            t0 = time.perf_counter()
-            xf, xpid, xxyz, xtrack, xfeat_stats = _xfeat_points(rec, reg_names, grays, opts,
-                                                                first_id=int(ids.max(initial=0)) + 1)
-            kinds["xfeat"] = ([xf[n] for n in reg_names], [xpid[n] for n in reg_names])
-            ids = np.concatenate([ids, np.arange(len(xxyz), dtype=np.int64) + int(ids.max(initial=0)) + 1])
-            xyz = np.concatenate([xyz, xxyz])
-            track = np.concatenate([track, xtrack])
-            timings["xfeat_s"] = time.perf_counter() - t0
-
-        t0 = time.perf_counter()
-        writer.write_reconstruction(rec)
-        writer.write_cameras(db_cams)
-        writer.save_npz("points3D.npz", {"ids": ids, "xyz": xyz, "track_length": track})
-        for kind, (fl, pl) in kinds.items():
-            writer.write_features(kind, reg_names, fl, pl,
-                                  extras=_db_extras(kind, [grays[n] for n in reg_names], fl))
-        retrieval_info = {}
-        for kind, (fl, _) in kinds.items():
-            retrieval_info[kind] = _write_retrieval(writer, kind, [f.descriptors for f in fl], opts.seed)
-        timings["index_s"] = time.perf_counter() - t0
-        timings["total_s"] = time.perf_counter() - t_start
-        stats = {
-            "input_images": len(names), "registered_images": len(reg_names),
-            "unregistered": sorted(set(names) - set(reg_names)),
-            "points3D": int(len(ids)), "mean_track_length": float(track.mean()) if len(track) else 0.0,
-            "mean_reprojection_error_px": float(rec.compute_mean_reprojection_error()),
-            "initialisation": attempt, "matching": method, "timings": timings,
-        }
-        if xfeat_stats is not None:
-            stats["xfeat"] = xfeat_stats
-        params = {**asdict(opts), "images": str(images_dir), "cameras": str(cameras_csv) if cameras_csv else None,
-                  "intrinsics": "fixed from cameras file" if known_cams is not None else "estimated (SfM)",
-                  "align": str(align_csv) if align_csv else None}
-        path = writer.commit(features=list(kinds), parameters=params, stats=stats,
-                             alignment=alignment, retrieval=retrieval_info,
-                             frame="ground truth (aligned)" if alignment else "SfM (arbitrary similarity)")
-    log.info("map written to %s in %.1f s", path, timings["total_s"])
-    return path
+    t0 = time.perf_counter()
+    writer.write_reconstruction(rec)
+    writer.write_cameras(db_cams)
+    writer.save_npz("points3D.npz", {"ids": ids, "xyz": xyz, "track_length": track})
+    for kind, (fl, pl) in kinds.items():
+        writer.write_features(kind, reg_names, fl, pl,
+                              extras=_db_extras(kind, [grays[n] for n in reg_names], fl))
+    retrieval_info = {}
+    for kind, (fl, _) in kinds.items():
+        retrieval_info[kind] = _write_retrieval(writer, kind, [f.descriptors for f in fl], opts.seed)
+    timings["index_s"] = time.perf_counter() - t0
+    timings["total_s"] = time.perf_counter() - t_start
+    stats = {
+        "input_images": len(names), "registered_images": len(reg_names),
+        "unregistered": sorted(set(names) - set(reg_names)),
+        "points3D": int(len(ids)), "mean_track_length": float(track.mean()) if len(track) else 0.0,
+        "mean_reprojection_error_px": float(rec.compute_mean_reprojection_error()),
+        "initialisation": attempt, "matching": method, "timings": timings,
+    }
+    if xfeat_stats is not None:
+        stats["xfeat"] = xfeat_stats
+    return writer.commit(features=list(kinds), parameters=params, stats=stats,
+                         alignment=alignment, retrieval=retrieval_info,
+                         frame="ground truth (aligned)" if alignment else "SfM (arbitrary similarity)")
 
 
 def _mapping_options(n_images: int, fixed_intrinsics: bool, opts: MapBuildOptions, relaxed: bool):
