@@ -15,9 +15,10 @@
     features: ""
     # Number of database images retrieved per frame (paper: 25).
     retrieval_top_k: 25
-    # Lowe ratio-test threshold of the sift baseline (paper: 0.8; 0.9 with per-image verification by
-    # the study of docs/BENCHMARKS.md).
-    ratio: 0.9
+    # Lowe ratio-test threshold of the sift baseline (paper: 0.8; the study of docs/BENCHMARKS.md
+    # preferred 0.9 with per-image verification, but on the synthetic night walk 0.9 gave 4
+    # registrations > 2 m off of 30, 0.8 none).
+    ratio: 0.8
     # Embedding variants (torki, eq4, sp, sp_temp): keep a Hungarian pair only when its embedding
     # distance is below this times the second nearest's (paper: Lowe's 0.8; 0.9 with per-image
     # verification by the study).

@@ -32,8 +32,9 @@ class LocalizerConfig:
                        "method's own (sift for the paper's variants).", choices=("",) + FEATURE_KINDS)
     # --- retrieval and matching
     retrieval_top_k: int = _f(25, "Number of database images retrieved per frame (paper: 25).", range=(1, 1000))
-    ratio: float = _f(0.9, "Lowe ratio-test threshold of the sift baseline (paper: 0.8; 0.9 with per-image "
-                      "verification by the study of docs/BENCHMARKS.md).", range=(0.0, 1.0))
+    ratio: float = _f(0.8, "Lowe ratio-test threshold of the sift baseline (paper: 0.8; the study of "
+                      "docs/BENCHMARKS.md preferred 0.9 with per-image verification, but on the synthetic "
+                      "night walk 0.9 gave 4 registrations > 2 m off of 30, 0.8 none).", range=(0.0, 1.0))
     embedding_ratio: float = _f(0.9, "Embedding variants (torki, eq4, sp, sp_temp): keep a Hungarian pair only "
                                 "when its embedding distance is below this times the second nearest's (paper: "
                                 "Lowe's 0.8; 0.9 with per-image verification by the study).", range=(0.0, 1.0))

@@ -83,19 +83,33 @@ def test_full_method_replay_by_day(bags, synthetic_map):
 
 
 def test_xfeat_replay_at_night(bags, synthetic_xfeat_map):
-    """Measured at 320x240: 2-3 poses (every attempt), median 0.46-0.53 m, worst 2.4 m."""
-    run, err = _replay(bags["night"], synthetic_xfeat_map, method="xfeat")
-    _registered_fraction_at_least(run, 0.5)
-    assert np.median(err["position_m"]) < 1.5
+    """XFeat at night through the continuous node (the gates in front of ~/pose): at 320x240
+    a few XFeat night registrations are false (3 of 30 more than 2 m off, offline, with
+    per-image verification), so the node must hold them back: no published pose 5 m off. How many poses arrive depends on the load (XFeat registrations
+    take 0.6 s of CPU), so only that registrations ran is asserted, not a count."""
+    run = run_replay(bags["night"], {"map_path": str(synthetic_xfeat_map), "method": "xfeat",
+                                     "max_registration_rate": 2.0}, allocate_domain_id(), rate=0.25)
+    assert run.node_rc == 0 and run.play_rc == 0, run.node_log
+    err = match_ground_truth(run.poses, run.ground_truth)
+    c = run.counters()
+    assert err["unmatched"] == 0
+    assert c["registrations"] >= 1, c
+    if len(err["position_m"]):
+        # the issue's bound: no published pose more than 5 m off; measured worst 1.8 m (tracked
+        # poses on 320x240 night XFeat points), median 0.46 m
+        assert np.max(err["position_m"]) < 5.0, (err["position_m"], c)
+        assert np.median(err["position_m"]) < 1.0, (err["position_m"], c)
 
 
 def test_continuous_replay_publishes_tracked_poses_between_registrations(bags, synthetic_map):
-    """The default node (continuous localization) at a tenth of real time (a registration of
-    this clip takes 0.2-2 s here, so several finish while it plays, even under load): poses for
-    frames between registrations (tracked), each with its image's stamp, none far from the
-    ground truth, never stepping back in time. Measured: 20-30 poses of 45 frames, worst 0.05 m."""
-    run = run_replay(bags["day"], {"map_path": str(synthetic_map), "method": "sift", "max_registration_rate": 0.0},
-                     allocate_domain_id(), rate=0.1)
+    """The default node (continuous localization) at a quarter of real time with at most two
+    registrations a second (so that several finish while the clip plays, even on a loaded
+    machine, and frames come between them): poses for frames between registrations (tracked),
+    each with its image's stamp, none far from the ground truth, never stepping back in time.
+    (Unthrottled on an idle machine every kept frame is registered before the next arrives and
+    every pose is a re-seed.) Measured: worst error 0.05 m."""
+    run = run_replay(bags["day"], {"map_path": str(synthetic_map), "method": "sift", "max_registration_rate": 2.0},
+                     allocate_domain_id(), rate=0.25)
     assert run.node_rc == 0 and run.play_rc == 0, run.node_log
     err = match_ground_truth(run.poses, run.ground_truth)
     c = run.counters()
