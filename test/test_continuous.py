@@ -151,9 +151,9 @@ def test_cold_start_waits_for_a_confirming_registration(localizer, walk):
     cl = ContinuousLocalizer(localizer, LocalizerConfig(map_path=localizer.config.map_path, method="sift"))
     outs = [cl.on_frame(fr.image, fr.stamp, gt[fr.name], name=fr.name) for fr in frames[:4]]
     first = cl.apply(cl.register(outs[0].job))
-    assert first.verdict == "gated" and "confirms" in first.reason
+    assert first.verdict == "provisional" and "confirms" in first.reason
     out = cl.on_frame(frames[4].image, frames[4].stamp, gt[frames[4].name], name=frames[4].name)
-    assert not out.has_pose                       # one registration alone is not published
+    assert not out.has_pose and out.source == "gated"   # tracked, but one registration alone is not published
     second = cl.apply(cl.register(outs[3].job))
     assert second.verdict == "confirmed", second.reason
     out = cl.on_frame(frames[5].image, frames[5].stamp, gt[frames[5].name], name=frames[5].name)
@@ -201,19 +201,28 @@ def test_register_track_cli_writes_a_row_per_frame_with_its_source(synthetic_map
                  "--track-latency", "0.1", "--out", str(tmp_path / "x.csv")]) == 2
 
 
-def test_guided_replenishment_registers_near_the_prior_and_never_at_a_wrong_one(localizer, walk):
+def test_guided_replenishment_registers_near_the_prior_and_is_applied_only_when_it_agrees(localizer, walk):
     """localize_guided with the ground-truth pose as the prior registers the frame (the map
-    points of a few database images, matched around their projections); with a prior 10 m off
-    it gives no pose or the right one, never one near the wrong prior."""
+    points of the database images, matched around their projections). Its result inherits the
+    prior (with a prior 10 m off it can lock onto the facade's repeated texture there), which is
+    why the continuous localizer applies a replenishment only when it agrees with tracking: one
+    10 m off is rejected, never published."""
     _, gt, frames = walk
     fr = frames[8]
     cam = gt[fr.name]
-    db = [localizer.map.db_names[i] for i in range(min(5, len(localizer.map.db_names)))]
     res = localizer.localize_guided(fr.image, cam, cam.qvec, cam.tvec, localizer.map.db_names, radius_px=12.0)
     assert res.success, res.reason
     assert np.linalg.norm(cam.with_pose(res.qvec, res.tvec).center - cam.center) < 0.1
     assert len(res.inlier_point_ids) == res.num_inliers >= 12
-    far = cam.with_pose(cam.qvec, cam.tvec + np.array([10.0, 0.0, 0.0]))
-    res_far = localizer.localize_guided(fr.image, cam, far.qvec, far.tvec, db, radius_px=12.0)
-    if res_far.success:
-        assert np.linalg.norm(cam.with_pose(res_far.qvec, res_far.tvec).center - cam.center) < 0.5
+    cl = ContinuousLocalizer(localizer, LocalizerConfig(map_path=localizer.config.map_path, method="sift"))
+    outs = _run_until_tracking(cl, frames, gt, 14)
+    k = max(i for i, o in enumerate(outs) if o.has_pose)
+    far = cam.with_pose(gt[frames[k].name].qvec, gt[frames[k].name].tvec + np.array([10.0, 0.0, 0.0]))
+    wrong = localizer.localize_guided(frames[k].image, cam, far.qvec, far.tvec, localizer.map.db_names)
+    if wrong.success:
+        job = outs[k].job or cl.on_frame(frames[k].image, frames[k].stamp, cam, name=frames[k].name).job
+        if job is not None:
+            job.seq = outs[k].seq
+            jr = cl.apply(JobResult(job, "replenish", wrong))
+            err = np.linalg.norm(cam.with_pose(wrong.qvec, wrong.tvec).center - gt[frames[k].name].center)
+            assert jr.verdict == "rejected" or err < 0.5, (jr.verdict, err)

@@ -44,7 +44,7 @@ log = logging.getLogger(__name__)
 
 DECISION_FIELDS = ("ratio", "verify_min_inliers", "verify_min_inlier_ratio", "verify_inliers_only",
                    "min_inliers", "chance_margin")
-NO_POSE = 10 ** 9   # min_inliers of the matching stage: it stops before PnP (stage 2 decides)
+NO_POSE = 100000   # min_inliers of the matching stage (the top of its range): it stops before PnP (stage 2 decides)
 
 
 def register(sub) -> None:
