@@ -94,7 +94,7 @@ class Localizer:
         feats = self.extractor.extract(image)
         t["features"] = time.perf_counter() - t0
         if len(feats) < 4:
-            return PoseResult(False, f"too few keypoints ({len(feats)})", timings=_total(t, t0))
+            return _fail(f"too few keypoints ({len(feats)})", t, t0)
         tracks = None
         if self.matcher.needs_tracks and window is not None:
             # a window of the current frame only (stream start, restart) gives tracks of length 0:
@@ -133,6 +133,10 @@ class Localizer:
         t0 = time.perf_counter() if t0 is None else t0
         retrieved = [im.name for im in per_image]
         q_idx, p_ids, verified = [], [], []
+
+        def fail(reason: str, **counts) -> PoseResult:
+            return PoseResult(False, reason, retrieved=retrieved, timings=_total(t, t0), verified=verified, **counts)
+
         t1 = time.perf_counter()
         for im in per_image:
             if len(im.query_idx) == 0:
@@ -156,23 +160,20 @@ class Localizer:
                    f"no retrieved image passed verification (>= {cfg.verify_min_inliers} PnP inliers"
                    + (f", inlier ratio >= {cfg.verify_min_inlier_ratio:g}" if cfg.verify_min_inlier_ratio else "")
                    + f", of {len(retrieved)} images)")
-            return PoseResult(False, why, retrieved=retrieved, timings=_total(t, t0), verified=verified)
+            return fail(why)
         pairs = np.unique(np.stack([np.concatenate(q_idx), np.concatenate(p_ids)], axis=1), axis=0)
         n_matches = len(pairs)
         if n_matches < max(4, cfg.min_inliers):
-            return PoseResult(False, f"too few 2D-3D matches ({n_matches} < {max(4, cfg.min_inliers)})",
-                              num_matches=n_matches, retrieved=retrieved, timings=_total(t, t0), verified=verified)
+            return fail(f"too few 2D-3D matches ({n_matches} < {max(4, cfg.min_inliers)})", num_matches=n_matches)
         t1 = time.perf_counter()
         est = estimate_absolute_pose(keypoints[pairs[:, 0]], self.map.xyz(pairs[:, 1]), camera,
                                      max_error_px=cfg.ransac_max_error_px, estimate_focal=not intrinsics_known)
         t["pose"] = time.perf_counter() - t1
         if est is None:
-            return PoseResult(False, "PnP RANSAC found no pose", num_matches=n_matches,
-                              retrieved=retrieved, timings=_total(t, t0), verified=verified)
+            return fail("PnP RANSAC found no pose", num_matches=n_matches)
         if est.num_inliers < cfg.min_inliers:
-            return PoseResult(False, f"too few inliers ({est.num_inliers} < {cfg.min_inliers})",
-                              num_inliers=est.num_inliers, num_matches=n_matches, retrieved=retrieved,
-                              timings=_total(t, t0), verified=verified)
+            return fail(f"too few inliers ({est.num_inliers} < {cfg.min_inliers})",
+                        num_inliers=est.num_inliers, num_matches=n_matches)
         chance = None
         if cfg.chance_margin > 0:
             t1 = time.perf_counter()
@@ -181,10 +182,9 @@ class Localizer:
                                          cfg.ransac_max_error_px, decide_at=ratio / cfg.chance_margin)
             t["chance_test"] = time.perf_counter() - t1
             if ratio < cfg.chance_margin * chance:
-                return PoseResult(False, f"not above chance (inlier ratio {ratio:.3f} < {cfg.chance_margin:g} x "
-                                         f"{chance:.3f} of randomly re-paired matches)",
-                                  num_inliers=est.num_inliers, num_matches=n_matches, retrieved=retrieved,
-                                  timings=_total(t, t0), chance_inlier_ratio=chance, verified=verified)
+                return fail(f"not above chance (inlier ratio {ratio:.3f} < {cfg.chance_margin:g} x "
+                            f"{chance:.3f} of randomly re-paired matches)",
+                            num_inliers=est.num_inliers, num_matches=n_matches, chance_inlier_ratio=chance)
         inl = est.inlier_mask
         return PoseResult(True, "", est.qvec, est.tvec, est.covariance, est.num_inliers, n_matches,
                           est.camera, retrieved, _total(t, t0), chance,
@@ -220,19 +220,20 @@ class Localizer:
         t["matching"] = time.perf_counter() - t1
         n = len(q_idx)
         if n < max(4, cfg.min_inliers):
-            return PoseResult(False, f"too few guided matches ({n})", num_matches=n, timings=_total(t, t0))
+            return _fail(f"too few guided matches ({n})", t, t0, num_matches=n)
         p2, p_ids = feats.keypoints[q_idx], ids[m_idx]
         est = estimate_absolute_pose(p2, self.map.xyz(p_ids), camera, max_error_px=cfg.ransac_max_error_px)
         if est is None or est.num_inliers < cfg.min_inliers:
-            return PoseResult(False, "guided PnP found no pose", num_matches=n,
-                              num_inliers=0 if est is None else est.num_inliers, timings=_total(t, t0))
+            return _fail("guided PnP found no pose", t, t0, num_matches=n,
+                         num_inliers=0 if est is None else est.num_inliers)
         inl = est.inlier_mask
         return PoseResult(True, "", est.qvec, est.tvec, est.covariance, est.num_inliers, n, est.camera,
                           list(db_names), _total(t, t0), None, p2[inl].astype(np.float32), p_ids[inl])
 
 
-def _fail(reason: str, t: dict, t0: float) -> PoseResult:
-    return PoseResult(False, reason, timings=_total(t, t0))
+def _fail(reason: str, t: dict, t0: float, **fields) -> PoseResult:
+    """A failed registration: the reason, the timings so far, and whatever else is known."""
+    return PoseResult(False, reason, timings=_total(t, t0), **fields)
 
 
 @dataclass

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from egoreg_ros.io.bag import (BagError, BagWriter, bag_topics, frames_from_folder, frames_from_video,
-    iter_bag_frames, iter_bag_ground_truth, write_bag)
+from egoreg_ros.io.bag import BagError, BagWriter, bag_topics, iter_bag_frames, iter_bag_ground_truth, write_bag
+from egoreg_ros.io.sources import frames_from_folder, frames_from_video
 from egoreg_ros.geometry import CameraPose
 from egoreg_ros.io.cameras import read_cameras_csv, write_cameras_csv
 

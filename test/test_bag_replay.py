@@ -13,7 +13,8 @@ margin; measured figures are given beside each.
 import numpy as np
 import pytest
 
-from egoreg_ros.io.bag import frames_from_folder, write_bag
+from egoreg_ros.io.bag import write_bag
+from egoreg_ros.io.sources import frames_from_folder
 from egoreg_ros.io.cameras import read_cameras_csv
 from egoreg_ros.ros.harness import allocate_domain_id, match_ground_truth, run_replay
 

@@ -121,7 +121,8 @@ def test_register_cli_on_a_video_file(synthetic_map, walk_a, tmp_path):
 
 
 def test_register_cli_on_a_bag(synthetic_map, walk_a, tmp_path):
-    from egoreg_ros.io.bag import frames_from_folder, write_bag
+    from egoreg_ros.io.bag import write_bag
+    from egoreg_ros.io.sources import frames_from_folder
     from egoreg_ros.cli import main
     bag = write_bag(tmp_path / "walk_a", frames_from_folder(walk_a / "images", gray=True),
                     cameras=read_cameras_csv(walk_a / "cameras.csv"), encoding="mono8").path

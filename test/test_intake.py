@@ -6,10 +6,9 @@ import cv2
 import numpy as np
 
 from egoreg_ros.geometry import CameraPose
-from egoreg_ros.io.bag import BagWriter, iter_bag_frames
+from egoreg_ros.io.bag import BagWriter, bag_frames, iter_bag_frames
 from egoreg_ros.io.camera_info import intrinsics_from_camera_info
 from egoreg_ros.io.intake import OK, SKIPPED, WAITING, FrameIntake, intrinsics_lookup, pinhole_from_parameters
-from egoreg_ros.io.sources import bag_frames
 
 W, H = 80, 60
 K9 = [60.0, 0, 39.5, 0, 61.0, 29.5, 0, 0, 1]

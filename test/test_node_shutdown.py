@@ -12,7 +12,8 @@ import pytest
 
 pytest.importorskip("rclpy")
 
-from egoreg_ros.io.bag import frames_from_folder, write_bag  # noqa: E402
+from egoreg_ros.io.bag import write_bag  # noqa: E402
+from egoreg_ros.io.sources import frames_from_folder  # noqa: E402
 from egoreg_ros.io.cameras import read_cameras_csv  # noqa: E402
 from egoreg_ros.ros import harness as H  # noqa: E402
 

@@ -61,7 +61,8 @@ def summarize_rss(samples: list[tuple[float, int]], warm_s: float = 60.0) -> dic
 
 
 def _synthetic_inputs(work: Path) -> tuple[Path, Path]:
-    from ..io.bag import frames_from_folder, write_bag
+    from ..io.bag import write_bag
+    from ..io.sources import frames_from_folder
     from ..io.cameras import read_cameras_csv
     from ..map.build import MapBuildOptions, build_map
     from ..synth import generate

@@ -75,7 +75,8 @@ def _parse_intrinsics(text: str):
 
 
 def _write(args) -> int:
-    from ..io.bag import frames_from_folder, frames_from_video, video_rate, write_bag
+    from ..io.bag import write_bag
+    from ..io.sources import frames_from_folder, frames_from_video, video_rate
     from ..io.cameras import read_cameras_csv
     from ..io.images import list_images
 

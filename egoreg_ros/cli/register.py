@@ -47,7 +47,8 @@ def run(args) -> int:
     from ..io.poses import PoseLogWriter
     from ..registration import intrinsics_lookup, register_frames, register_frames_tracked
     from ..io.images import list_images
-    from ..io.sources import bag_frames, image_folder_frames, video_frames
+    from ..io.bag import bag_frames
+    from ..io.sources import image_folder_frames, video_frames
 
     base = LocalizerConfig.from_yaml(args.config) if args.config else None
     try:

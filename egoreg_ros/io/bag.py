@@ -38,7 +38,7 @@ from ..geometry import CameraPose
 from .image_codec import (COMPRESSED_FORMATS, WRITABLE_ENCODINGS, ImageDecodeError, byte_array,
     encode_compressed, encode_image, gray_from_compressed_msg, gray_from_image_msg)
 from .files import InputError
-from .images import list_images
+from .sources import Frame
 from ..pose.covariance import world_pose
 
 log = logging.getLogger(__name__)
@@ -266,41 +266,6 @@ def write_bag(out, frames: Iterable[tuple[str, np.ndarray]], *, cameras: dict[st
     return BagSummary(Path(out), n, counts, (stamp - start_ns) / 1e9)
 
 
-def frames_from_folder(folder, names: list[str] | None = None, gray: bool = False) -> Iterator[tuple[str, np.ndarray]]:
-    """(name, image) for the images of ``folder``: sorted names, or the given list, in order."""
-    import cv2
-    folder = Path(folder)
-    if names is None:
-        names = list_images(folder)
-    flag = cv2.IMREAD_GRAYSCALE if gray else cv2.IMREAD_COLOR
-    for name in names:
-        path = folder / name
-        if not path.is_file():
-            raise InputError(f"image not found: {path}")
-        img = cv2.imdecode(np.fromfile(str(path), dtype=np.uint8), flag)
-        if img is None:
-            raise InputError(f"cannot decode image (corrupt or unsupported format): {path}")
-        yield name, img
-
-
-def frames_from_video(path, gray: bool = False) -> Iterator[tuple[str, np.ndarray]]:
-    """(``frame_000000``, image), ... for the frames of a video file (``sources.video_frames``)."""
-    from .sources import video_frames
-    for fr in video_frames(path, gray=gray):
-        yield fr.name, fr.image
-
-
-def video_rate(path) -> float:
-    """The frame rate a video file declares (0 if none)."""
-    import cv2
-    cap = cv2.VideoCapture(str(path))
-    try:
-        fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
-    finally:
-        cap.release()
-    return fps if np.isfinite(fps) and fps > 0 else 0.0
-
-
 # ===================================================================== reading
 class BagFrame(NamedTuple):
     stamp_ns: int
@@ -487,3 +452,26 @@ def iter_bag_ground_truth(path, topic: str = GROUND_TRUTH_TOPIC) -> Iterator[Gro
                               np.array([q.w, q.x, q.y, q.z]))
     finally:
         reader.close()
+
+
+def bag_frames(path, topic: str | None = None) -> Iterator[Frame]:
+    """A rosbag2's image topic, each frame with its latest CameraInfo (``camera_info``, raw: the
+    registration's :class:`~egoreg_ros.io.intake.FrameIntake` undistorts and size-checks);
+    undecodable messages come out as frames with an error. A path that is not a bag is a
+    BagError at the call, before anything is written."""
+    open_bag_reader(path).close()
+    return _bag_frames(path, topic)
+
+
+def _bag_frames(path, topic: str | None) -> Iterator[Frame]:
+    skipped: list[tuple[int, str]] = []
+
+    def pending():
+        while skipped:
+            stamp, reason = skipped.pop(0)
+            yield Frame(str(stamp), stamp * 1e-9, None, reason)
+
+    for im in iter_bag_images(path, topic, on_skip=lambda stamp, reason: skipped.append((stamp, reason))):
+        yield from pending()
+        yield Frame(im.name, im.stamp_ns * 1e-9, im.gray, "", camera_info=im.intrinsics)
+    yield from pending()

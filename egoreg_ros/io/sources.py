@@ -1,6 +1,8 @@
-"""Query frame sources for offline registration: an image folder, a video file, a rosbag2.
+"""Query frame sources for offline registration: an image folder, a video file (a rosbag2's
+frames come from :func:`egoreg_ros.io.bag.bag_frames`, which builds on this module: the
+import goes one way), and the (name, image) iterators that ``egoreg bag write`` records.
 
-Each yields :class:`Frame` in order. An unreadable frame is yielded with ``image=None`` and
+Each source yields :class:`Frame` in order. An unreadable frame is yielded with ``image=None`` and
 an ``error`` saying why, so that the caller logs it and writes a row for it instead of
 stopping or fabricating anything.
 """
@@ -73,26 +75,35 @@ def _video_frames(path: Path, gray: bool) -> Iterator[Frame]:
         raise InputError(f"no frames could be read from {path}")
 
 
-def bag_frames(path, topic: str | None = None) -> Iterator[Frame]:
-    """A rosbag2's image topic, each frame with its latest CameraInfo (``camera_info``, raw: the
-    registration's :class:`~egoreg_ros.io.intake.FrameIntake` undistorts and size-checks);
-    undecodable messages come out as frames with an error. A path that is not a bag is a
-    BagError at the call, before anything is written."""
-    from .bag import open_bag_reader
-    open_bag_reader(path).close()
-    return _bag_frames(path, topic)
+def frames_from_folder(folder, names: list[str] | None = None, gray: bool = False) -> Iterator[tuple[str, np.ndarray]]:
+    """(name, image) for the images of ``folder``: sorted names, or the given list, in order."""
+    import cv2
+    folder = Path(folder)
+    if names is None:
+        names = list_images(folder)
+    flag = cv2.IMREAD_GRAYSCALE if gray else cv2.IMREAD_COLOR
+    for name in names:
+        path = folder / name
+        if not path.is_file():
+            raise InputError(f"image not found: {path}")
+        img = cv2.imdecode(np.fromfile(str(path), dtype=np.uint8), flag)
+        if img is None:
+            raise InputError(f"cannot decode image (corrupt or unsupported format): {path}")
+        yield name, img
 
 
-def _bag_frames(path, topic: str | None) -> Iterator[Frame]:
-    from .bag import iter_bag_images
-    skipped: list[tuple[int, str]] = []
+def frames_from_video(path, gray: bool = False) -> Iterator[tuple[str, np.ndarray]]:
+    """(``frame_000000``, image), ... for the frames of a video file (:func:`video_frames`)."""
+    for fr in video_frames(path, gray=gray):
+        yield fr.name, fr.image
 
-    def pending():
-        while skipped:
-            stamp, reason = skipped.pop(0)
-            yield Frame(str(stamp), stamp * 1e-9, None, reason)
 
-    for im in iter_bag_images(path, topic, on_skip=lambda stamp, reason: skipped.append((stamp, reason))):
-        yield from pending()
-        yield Frame(im.name, im.stamp_ns * 1e-9, im.gray, "", camera_info=im.intrinsics)
-    yield from pending()
+def video_rate(path) -> float:
+    """The frame rate a video file declares (0 if none)."""
+    import cv2
+    cap = cv2.VideoCapture(str(path))
+    try:
+        fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+    finally:
+        cap.release()
+    return fps if np.isfinite(fps) and fps > 0 else 0.0
