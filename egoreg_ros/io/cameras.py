@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ..geometry import CameraPose
-from .files import atomic_write_text
+from .files import atomic_write_text, read_csv_file
 
 CAMERA_COLUMNS = ["name", "width", "height", "fx", "fy", "cx", "cy",
                   "qw", "qx", "qy", "qz", "tx", "ty", "tz"]
@@ -63,29 +63,25 @@ def _parse_row(row: dict, path: Path, line: int) -> CameraPose:
 def read_cameras_csv(path) -> dict[str, CameraPose]:
     """Read and validate a cameras.csv (or the leading columns of a poses.csv) keyed by image
     name; raises CamerasFileError with the file and line of the first bad row."""
-    path = Path(path)
-    if not path.is_file():
-        raise CamerasFileError(f"cameras file not found: {path}")
-    try:
-        with open(path, newline="", encoding="utf-8") as f:
-            reader = csv.DictReader(f)
-            missing = [c for c in CAMERA_COLUMNS if c not in (reader.fieldnames or [])]
-            if missing:
-                raise CamerasFileError(f"{path}: not a cameras file: missing columns {missing}; expected "
-                                       f"{','.join(CAMERA_COLUMNS)}")
-            cams: dict[str, CameraPose] = {}
-            first_line: dict[str, int] = {}
-            for row in reader:
-                line = reader.line_num
-                cam = _parse_row(row, path, line)
-                if cam.name in cams:
-                    raise CamerasFileError(f"{path}:{line}: {cam.name!r} is listed twice (first on line "
-                                           f"{first_line[cam.name]})")
-                cams[cam.name], first_line[cam.name] = cam, line
-    except UnicodeDecodeError:
-        raise CamerasFileError(f"{path}: not a cameras file (binary or not UTF-8 text)") from None
-    except csv.Error as exc:
-        raise CamerasFileError(f"{path}: not a cameras file ({exc})") from None
+    return read_csv_file(path, "cameras", _read_cameras, CamerasFileError)
+
+
+def _read_cameras(path: Path) -> dict[str, CameraPose]:
+    with open(path, newline="", encoding="utf-8") as f:
+        reader = csv.DictReader(f)
+        missing = [c for c in CAMERA_COLUMNS if c not in (reader.fieldnames or [])]
+        if missing:
+            raise CamerasFileError(f"{path}: not a cameras file: missing columns {missing}; expected "
+                                   f"{','.join(CAMERA_COLUMNS)}")
+        cams: dict[str, CameraPose] = {}
+        first_line: dict[str, int] = {}
+        for row in reader:
+            line = reader.line_num
+            cam = _parse_row(row, path, line)
+            if cam.name in cams:
+                raise CamerasFileError(f"{path}:{line}: {cam.name!r} is listed twice (first on line "
+                                       f"{first_line[cam.name]})")
+            cams[cam.name], first_line[cam.name] = cam, line
     return cams
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .files import InputError, atomic_write_text
+from .files import InputError, atomic_write_text, read_csv_file
 from .images import list_images, read_gray
 
 LABEL_COLUMNS = ["name", "unstable", "angular_speed_deg_s", "blur_px"]
@@ -50,15 +50,7 @@ def write_labels_csv(path, labels) -> None:
 
 def read_labels_csv(path) -> dict[str, FrameLabel]:
     """labels.csv -> {image name: FrameLabel}; InputError on a missing or malformed file."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"labels file not found: {path}")
-    try:
-        return _read_labels(path)
-    except UnicodeDecodeError:
-        raise InputError(f"{path}: not a labels file (binary or not UTF-8 text)") from None
-    except csv.Error as exc:
-        raise InputError(f"{path}: not a labels file ({exc})") from None
+    return read_csv_file(path, "labels", _read_labels)
 
 
 def _read_labels(path: Path) -> dict[str, FrameLabel]:

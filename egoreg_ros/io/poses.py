@@ -28,7 +28,7 @@ import numpy as np
 
 from .cameras import CAMERA_COLUMNS, CamerasFileError
 from ..geometry import CameraPose
-from .files import InputError
+from .files import InputError, read_csv_file
 
 COV_COLUMNS = [f"cov_{i}_{j}" for i in range(6) for j in range(6)]
 POSE_COLUMNS = CAMERA_COLUMNS + ["inliers", "time_s"] + COV_COLUMNS + ["matches", "status", "source"]
@@ -128,15 +128,7 @@ class PoseLogWriter:
 def read_poses_csv(path) -> dict[str, PoseRow]:
     """Read a poses.csv; a row is registered when its pose cells are filled (and its status,
     if the column exists, is ok)."""
-    path = Path(path)
-    if not path.is_file():
-        raise CamerasFileError(f"poses file not found: {path}")
-    try:
-        return _read_poses(path)
-    except UnicodeDecodeError:
-        raise CamerasFileError(f"{path}: not a poses file (binary or not UTF-8 text)") from None
-    except csv.Error as exc:
-        raise CamerasFileError(f"{path}: not a poses file ({exc})") from None
+    return read_csv_file(path, "poses", _read_poses, CamerasFileError)
 
 
 def _read_poses(path: Path) -> dict[str, PoseRow]:
