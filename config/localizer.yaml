@@ -127,6 +127,10 @@
     track_max_points: 150
     # Tracking is lost below this many PnP inliers.
     track_min_points: 12
+    # KLT pyramid levels above full resolution for frame-to-frame tracking: each level doubles the
+    # image motion it follows (2: ~30 px per frame, a walking head at 30 Hz; 4 for a car or a 10 Hz
+    # camera).
+    track_pyramid_levels: 2
     # Tracked-point noise (pixels, 1 sigma) that scales a tracked pose's covariance.
     track_noise_px: 1.0
     # Position drift of tracking (m per sqrt(s) since the last registration) added to the

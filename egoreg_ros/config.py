@@ -111,6 +111,9 @@ class LocalizerConfig:
     track_max_points: int = _f(150, "2D-3D correspondences tracked from frame to frame (a registration's "
                                "inliers, then replenished from the map).", range=(4, 10000))
     track_min_points: int = _f(12, "Tracking is lost below this many PnP inliers.", range=(4, 10000))
+    track_pyramid_levels: int = _f(2, "KLT pyramid levels above full resolution for frame-to-frame tracking: "
+                                   "each level doubles the image motion it follows (2: ~30 px per frame, a "
+                                   "walking head at 30 Hz; 4 for a car or a 10 Hz camera).", range=(0, 6))
     track_noise_px: float = _f(1.0, "Tracked-point noise (pixels, 1 sigma) that scales a tracked pose's covariance.", range=(0.01, 100.0))
     track_drift_m: float = _f(0.02, "Position drift of tracking (m per sqrt(s) since the last registration) "
                               "added to the covariance.", range=(0.0, 100.0))

@@ -128,6 +128,7 @@ class FramePose:
     # pixel noise, and the seconds since the last accepted registration the drift term grew over
     covariance_unit: np.ndarray | None = None
     since_registration_s: float = 0.0
+    residual_px: float = float("nan")   # the tracking PnP's a-posteriori pixel noise
 
     @property
     def has_pose(self) -> bool:
@@ -146,7 +147,7 @@ def world_pose(stamp: float, qvec, tvec, cov_published: np.ndarray) -> WorldPose
 
 def tracker_params(config: LocalizerConfig) -> TrackerParams:
     return TrackerParams(max_points=config.track_max_points, min_points=config.track_min_points,
-                         fb_max_error_px=config.klt_fb_max_error_px)
+                         fb_max_error_px=config.klt_fb_max_error_px, max_level=config.track_pyramid_levels)
 
 
 def gate_params(config: LocalizerConfig) -> GateParams:
@@ -176,6 +177,7 @@ class ContinuousLocalizer:
         self._last_registration_stamp: float | None = None
         self._last_db_names: list = []
         self._pending_kind = ""        # kind of the seed handed to the tracker, until it is merged
+        self._pending_seed: WorldPose | None = None   # its registration's pose (the carry is checked against it)
         self._seq = 0
         self._last_stamp: float | None = None
 
@@ -197,6 +199,7 @@ class ContinuousLocalizer:
         if cfg.track and state.tracking_gray is not None:
             with self._lock:
                 kind, self._pending_kind = self._pending_kind, ""
+                seed, self._pending_seed = self._pending_seed, None
             tp = self.tracker.push(seq, state.tracking_gray, camera)
             if tp is not None:
                 cov = self._tracked_covariance(tp.covariance, stamp)
@@ -204,7 +207,13 @@ class ContinuousLocalizer:
                 ok, why = True, ""
                 with self._lock:
                     last, provisional = self._last_tracked, self._provisional
-                if last is not None and not tp.reseeded:
+                if tp.reseeded and seed is not None:
+                    # the registration's inliers carried to this frame must still give a pose within
+                    # reach of the registration itself (a carry through a head turn's blur can leave
+                    # a few wrong tracks whose PnP lands metres away)
+                    ok, why = within_reach(seed, wp, self.gate)
+                    why = f"registration carried to this frame: {why}" if not ok else ""
+                elif last is not None and not tp.reseeded:
                     ok, why = within_reach(last, wp, self.gate)
                 if ok and provisional:
                     # seeded by a registration that awaits its confirmation: tracked, not published
@@ -215,6 +224,7 @@ class ContinuousLocalizer:
                     out.source = "registered" if (tp.reseeded and kind == "register") else "tracked"
                     out.qvec, out.tvec, out.covariance = tp.qvec, tp.tvec, cov
                     out.covariance_unit = tp.covariance
+                    out.residual_px = tp.residual_px
                     out.since_registration_s = max(0.0, float(stamp) - (self._last_registration_stamp or stamp))
                     out.tracked_points = tp.num_inliers
                     with self._lock:
@@ -263,6 +273,7 @@ class ContinuousLocalizer:
             self._provisional = False
             self._last_lost_stamp = None
             self._pending_kind = ""
+            self._pending_seed = None
         self._last_stamp = None
 
     # ------------------------------------------------------------ worker thread
@@ -305,7 +316,7 @@ class ContinuousLocalizer:
         with self._lock:
             jr.verdict, jr.reason = self._judge(jr.kind, job.seq, reg)
         if (jr.accepted or jr.verdict == "provisional") and cfg.track:
-            seeded = self._seed(jr, replace=jr.verdict != "accepted")
+            seeded = self._seed(jr, reg, replace=jr.verdict != "accepted")
             with self._lock:
                 if seeded:
                     self._provisional = jr.verdict == "provisional"
@@ -373,7 +384,7 @@ class ContinuousLocalizer:
         return within_reach(a, b, self.gate, slack_m=self.gate.max_position_m,
                             slack_deg=self.gate.max_rotation_deg)[0]
 
-    def _seed(self, jr: JobResult, replace: bool) -> bool:
+    def _seed(self, jr: JobResult, reg: WorldPose, replace: bool) -> bool:
         res, job = jr.result, jr.job
         if res.inlier_points2d is None or res.inlier_point_ids is None:
             return False
@@ -395,6 +406,7 @@ class ContinuousLocalizer:
             carried = carried.subset(mask)
         with self._lock:
             self._pending_kind = jr.kind
+            self._pending_seed = reg
         self.tracker.reseed(carried, q, t, replace=replace)
         return True
 

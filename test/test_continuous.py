@@ -182,6 +182,37 @@ def test_tracking_lost_on_a_blank_frame_then_recovered_by_the_next_registration(
     assert out.source == "registered" and _err(out, gt) < 0.15
 
 
+def test_a_registration_carried_to_a_pose_out_of_its_reach_is_gated(localizer, walk):
+    """A carry that goes wrong (here: the carried 2D-3D set shifted by 3 m, as a few wrong
+    tracks through a head turn's blur did on the 20 s walk, 2.65 m off): the first pose after
+    the re-seed is checked against the registration itself, so it is gated, not published."""
+    from egoreg_ros.frontend.tracker import Correspondences
+    _, gt, frames = walk
+    cl = ContinuousLocalizer(localizer, LocalizerConfig(map_path=localizer.config.map_path, method="sift"))
+    outs = _run_until_tracking(cl, frames, gt, 12)
+    assert outs[-1].has_pose
+    cl.on_frame(np.zeros_like(frames[12].image), frames[12].stamp, gt[frames[12].name], name=frames[12].name)
+    assert not cl.tracker.tracking
+    k = 13
+    while True:
+        after = cl.on_frame(frames[k].image, frames[k].stamp, gt[frames[k].name], name=frames[k].name)
+        k += 1
+        if after.job is not None:
+            break
+    carry = cl.tracker.carry_forward
+
+    def wrong_carry(corr, until_seq=None):
+        c = carry(corr, until_seq)
+        return None if c is None else Correspondences(c.seq, c.points2d, c.points3d + [3.0, 0.0, 0.0], c.point_ids)
+    cl.tracker.carry_forward = wrong_carry
+    jr = cl.apply(cl.register(after.job))
+    assert jr.verdict == "recovered", (jr.verdict, jr.reason)
+    cl.tracker.carry_forward = carry
+    out = cl.on_frame(frames[k].image, frames[k].stamp, gt[frames[k].name], name=frames[k].name)
+    assert not out.has_pose and out.source == "gated", (out.source, out.reason)
+    assert "registration carried" in out.reason and not cl.tracker.tracking
+
+
 def test_register_track_cli_writes_a_row_per_frame_with_its_source(synthetic_map, walk, tmp_path):
     from egoreg_ros.cli import main
     from egoreg_ros.io.poses import read_poses_csv
@@ -226,3 +257,25 @@ def test_guided_replenishment_registers_near_the_prior_and_is_applied_only_when_
             jr = cl.apply(JobResult(job, "replenish", wrong))
             err = np.linalg.norm(cam.with_pose(wrong.qvec, wrong.tvec).center - gt[frames[k].name].center)
             assert jr.verdict == "rejected" or err < 0.5, (jr.verdict, err)
+
+
+def test_coverage_outside_turns_counts_turn_frames_only_when_they_have_a_pose():
+    """Hand-counted: 10 frames, first pose at frame 1; frames 4-6 are a head turn (not
+    registrable), frame 5 still got a pose, frames 7-8 wait for the next registration."""
+    from egoreg_ros.eval.continuous import continuous_stats
+    from egoreg_ros.geometry import CameraPose
+    from egoreg_ros.io.poses import PoseRow
+    gt = {}
+    rows = []
+    posed = {1, 2, 3, 5, 9}
+    for i in range(10):
+        name = f"{i:03d}.png"
+        c = CameraPose(name, 640, 480, 500.0, 500.0, 320.0, 240.0, np.array([1.0, 0, 0, 0]), np.array([0.0, 0, -i]))
+        gt[name] = c
+        rows.append(PoseRow(name, c, i in posed, source="tracked" if i in posed else "lost"))
+    registrable = {f"{i:03d}.png" for i in range(10) if i not in (4, 5, 6)}
+    s = continuous_stats(rows, gt, registrable=registrable)
+    assert s["coverage_after_first"] == pytest.approx(4 / 8)          # frames 2..9: 2, 3, 5, 9 posed
+    assert s["coverage_registrable"] == pytest.approx(4 / 6)          # 2, 3, 5 (posed in the turn), 7, 8, 9
+    assert np.isnan(continuous_stats(rows, gt)["coverage_registrable"])
+    assert s["over_1m"] == 0 and s["tracked_median_m"] == 0.0

@@ -158,7 +158,33 @@ def test_nees_calibration_grid_finds_the_true_noise_and_drift():
         C = A @ A.T + np.eye(3) * 1e-5
         dt = rng.uniform(0, 2)
         S = 1.5 ** 2 * C + 0.05 ** 2 * dt * np.eye(3)
-        parts.append((rng.multivariate_normal(np.zeros(3), S), C, dt))
+        parts.append((rng.multivariate_normal(np.zeros(3), S), C, dt, float("nan")))
     grid = calibration_grid(parts, noises=(1.0, 1.5, 2.0), drifts=(0.02, 0.05, 0.1))
     assert abs(grid[(1.5, 0.05)] - 3.0) < 0.25
     assert grid[(1.0, 0.02)] > 3.5 and grid[(2.0, 0.1)] < 2.5
+
+
+def test_nees_calibration_grid_with_the_residual_sigma_as_the_noise():
+    """Errors drawn with each pose's own pixel noise (0.5-3 px, what its PnP residuals say) above
+    a 1 px floor: the residual model is consistent at floor 1, the fixed model is not at any
+    single noise (it is over-confident on the noisy half, under on the rest)."""
+    from egoreg_ros.benchmarks.continuous import calibration_grid
+    from egoreg_ros.frontend.tracker import residual_sigma_px
+    from egoreg_ros.geometry import CameraPose
+    rng = np.random.default_rng(1)
+    parts = []
+    for _ in range(3000):
+        A = rng.normal(size=(3, 3)) * 0.01
+        C = A @ A.T + np.eye(3) * 1e-5
+        sig = rng.choice([0.5, 3.0])
+        S = max(1.0, sig) ** 2 * C
+        parts.append((rng.multivariate_normal(np.zeros(3), S), C, 0.0, sig))
+    res = calibration_grid(parts, noises=(1.0, 2.0), drifts=(0.0,), residual=True)
+    fixed = calibration_grid(parts, noises=(1.0, 2.0), drifts=(0.0,))
+    assert abs(res[(1.0, 0.0)] - 3.0) < 0.25
+    assert fixed[(1.0, 0.0)] > 10 and res[(2.0, 0.0)] < 2.0
+    # the residual sigma of a fit: 1 px Gaussian noise on 200 points gives ~1 px
+    cam = CameraPose("c", 640, 480, 500.0, 500.0, 320.0, 240.0)
+    X = np.column_stack([rng.uniform(-2, 2, 200), rng.uniform(-2, 2, 200), rng.uniform(4, 8, 200)])
+    uv = X[:, :2] / X[:, 2:] * 500.0 + [320.0, 240.0] + rng.normal(0, 1.0, (200, 2))
+    assert abs(residual_sigma_px(uv, X, cam, np.array([1.0, 0, 0, 0]), np.zeros(3)) - 1.0) < 0.1

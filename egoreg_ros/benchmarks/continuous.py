@@ -127,6 +127,7 @@ def run(args) -> int:
         lmap = LocalizationMap(_map_for(scene, work, photos, cams, map_names, kinds, args.xfeat_matcher))
         for label, seq, gt_csv, _, scored in streams:
             gt = read_cameras_csv(gt_csv)
+            registrable = _registrable(seq)
             for cond in conditions:
                 folder = seq / ("images" if cond == "day" else "images_night")
                 for m in methods:
@@ -141,14 +142,15 @@ def run(args) -> int:
                         if o.has_pose and o.covariance_unit is not None and row.name in _gt \
                                 and (_scored is None or row.name in _scored):
                             d = row.camera.center - _gt[row.name].center
-                            _parts.append((d, np.asarray(o.covariance_unit)[:3, :3], o.since_registration_s))
+                            _parts.append((d, np.asarray(o.covariance_unit)[:3, :3], o.since_registration_s,
+                                           o.residual_px))
                     out = work / f"{label.replace('/', '-')}-{cond}-{m}-tracked.csv"
                     t0 = time.perf_counter()
                     with PoseLogWriter(out, overwrite=True) as w:
                         rows = register_frames_tracked(loc, image_folder_frames(folder, rate_hz=fps),
                                                        intrinsics_lookup(gt), writer=w, latency_s=args.latency,
                                                        on_registration=regs.append, on_row=keep)
-                    s = continuous_stats(rows, gt, scored)
+                    s = continuous_stats(rows, gt, scored, registrable)
                     s["track_ms_median"] = float(np.median(track_s) * 1e3) if track_s else float("nan")
                     s["track_ms_p95"] = float(np.percentile(track_s, 95) * 1e3) if track_s else float("nan")
                     s.update(_registration_stats(regs, gt, rows))
@@ -167,20 +169,42 @@ def run(args) -> int:
               f"registration median {s['registration_time_median_s']:.2f} s; verdicts {s['verdicts']}; "
               f"tracking + gates {s['track_ms_median']:.1f} ms median, {s['track_ms_p95']:.1f} ms p95 per frame")
     if args.calibrate:
-        grid = calibration_grid(all_parts)
-        print(f"\nmean position NEES over {len(all_parts)} published poses (rows: track_noise_px, "
-              "columns: track_drift_m in m/sqrt(s)); 3 is consistent:")
-        drifts = sorted({q for _, q in grid})
-        print("noise \\ drift | " + " | ".join(f"{q:g}" for q in drifts))
-        for n in sorted({n for n, _ in grid}):
-            print(f"{n:g} | " + " | ".join(f"{grid[(n, q)]:.2f}" for q in drifts))
-        best = min(grid, key=lambda k: abs(np.log(grid[k] / 3.0)) if np.isfinite(grid[k]) and grid[k] > 0 else np.inf)
-        print(f"closest to 3: track_noise_px {best[0]:g}, track_drift_m {best[1]:g} (mean NEES {grid[best]:.2f})")
-        results["calibration"] = {f"{n:g},{q:g}": v for (n, q), v in grid.items()}
+        sig = np.array([p[3] for p in all_parts], float)
+        sig = sig[np.isfinite(sig)]
+        if sig.size:
+            print(f"\ntracking PnP residual sigma: median {np.median(sig):.2f} px, p90 {np.percentile(sig, 90):.2f} px "
+                  f"over {sig.size} published tracked poses")
+        for residual in (False, True):
+            grid = calibration_grid(all_parts, residual=residual)
+            print(f"\nmean position NEES over {len(all_parts)} published poses (rows: track_noise_px"
+                  f"{' as the floor of the residual sigma' if residual else ''}, columns: track_drift_m in "
+                  "m/sqrt(s)); 3 is consistent:")
+            drifts = sorted({q for _, q in grid})
+            print("noise \\ drift | " + " | ".join(f"{q:g}" for q in drifts))
+            for n in sorted({n for n, _ in grid}):
+                print(f"{n:g} | " + " | ".join(f"{grid[(n, q)]:.2f}" for q in drifts))
+            best = min(grid, key=lambda k: abs(np.log(grid[k] / 3.0)) if np.isfinite(grid[k]) and grid[k] > 0
+                       else np.inf)
+            print(f"closest to 3: track_noise_px {best[0]:g}, track_drift_m {best[1]:g} (mean NEES {grid[best]:.2f})")
+            results["calibration_residual" if residual else "calibration"] = \
+                {f"{n:g},{q:g}": v for (n, q), v in grid.items()}
     if args.json:
         Path(args.json).write_text(json.dumps({"machine": f"{platform.machine()} {platform.processor()}",
                                                "latency": args.latency, "results": results}, indent=2, default=str))
     return 0
+
+
+def _registrable(seq: Path) -> set | None:
+    """Frames outside head turns with the landmark in view (labels.csv of ``egoreg synth``), or
+    None for a scene without such labels (a real video: every frame counts)."""
+    from ..io.files import InputError
+    from ..io.labels import registrable_frames
+    if not (seq / "labels.csv").is_file():
+        return None
+    try:
+        return set(registrable_frames(seq))
+    except InputError:
+        return None
 
 
 def _registration_stats(regs, gt, rows) -> dict:
@@ -209,15 +233,17 @@ NOISE_GRID = (0.5, 0.75, 1.0, 1.5, 2.0, 3.0)
 DRIFT_GRID = (0.0, 0.01, 0.02, 0.05, 0.1, 0.2)
 
 
-def calibration_grid(parts, noises=NOISE_GRID, drifts=DRIFT_GRID) -> dict:
+def calibration_grid(parts, noises=NOISE_GRID, drifts=DRIFT_GRID, residual: bool = False) -> dict:
     """(noise, drift) -> mean position NEES of ``parts`` = [(error (3,), unit PnP position
-    covariance (3, 3), seconds since the registration)] under ``noise^2 C + drift^2 dt I``."""
+    covariance (3, 3), seconds since the registration, PnP residual sigma px)] under
+    ``s^2 C + drift^2 dt I``, s = noise (``residual``: max(noise, residual sigma))."""
     out = {}
     for n in noises:
         for q in drifts:
             v = []
-            for d, C, dt in parts:
-                S = n * n * C + q * q * dt * np.eye(3)
+            for d, C, dt, sig in parts:
+                s = max(n, sig) if residual and np.isfinite(sig) else n
+                S = s * s * C + q * q * dt * np.eye(3)
                 try:
                     v.append(float(d @ np.linalg.solve(S, d)))
                 except np.linalg.LinAlgError:

@@ -123,7 +123,7 @@ def run(args) -> int:
             with PoseLogWriter(poses, overwrite=True) as w:
                 rows = register_frames_tracked(loc, image_folder_frames(seq / folder), intrinsics_lookup(gt),
                                                writer=w)
-            s = continuous_stats(rows, gt)
+            s = continuous_stats(rows, gt, registrable=set(in_view))
             label = f"{cond} {m}"
             results.append((label, s))
             runs[label] = rows

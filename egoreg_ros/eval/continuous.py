@@ -1,6 +1,10 @@
 """Scoring a continuous-localization run (poses.csv rows with a ``source``) against ground truth.
 
-* coverage: the fraction of frames with a pose after the first one (what an AR app sees);
+* coverage: the fraction of frames with a pose after the first one (what an AR app sees), and
+  the same over the frames a localizer can be asked to cover (``registrable``: not in a head
+  turn, the landmark in view; the issue's ">= 95 % except during a head turn that loses
+  tracking"): a frame of a turn or looking away counts only when it got a pose anyway, while
+  the frames after a turn that wait for the next registration always count;
 * errors of the ``registered`` and the ``tracked`` poses (camera centre, metres), and the
   number of poses more than 1 m and 5 m off (a false jump is one of those);
 * NEES: the position error's squared Mahalanobis distance on the published position
@@ -18,12 +22,15 @@ import numpy as np
 from ..pose.covariance import published_pose_covariance
 
 
-def continuous_stats(rows, gt: dict, scored: set | None = None) -> dict:
+def continuous_stats(rows, gt: dict, scored: set | None = None, registrable: set | None = None) -> dict:
     """Figures of one run. ``rows``: PoseRow in stream order (a tracked run: every row has a
     source); ``gt``: name -> CameraPose; ``scored``: the frames whose errors count (default
-    all; e.g. the frames that are not in the map)."""
+    all; e.g. the frames that are not in the map); ``registrable``: the frames outside head
+    turns with the landmark in view (:func:`~egoreg_ros.io.labels.registrable_frames`), for
+    ``coverage_registrable`` (NaN without it)."""
     first = next((i for i, r in enumerate(rows) if r.registered), None)
     after = rows[first + 1:] if first is not None else []
+    counted = [r for r in after if r.registered or (registrable is not None and r.name in registrable)]
     by_source: dict = {}
     for r in rows:
         by_source[r.source or "?"] = by_source.get(r.source or "?", 0) + 1
@@ -50,6 +57,8 @@ def continuous_stats(rows, gt: dict, scored: set | None = None) -> dict:
         "frames": len(rows),
         "first_pose_frame": first,
         "coverage_after_first": (sum(r.registered for r in after) / len(after)) if after else float("nan"),
+        "coverage_registrable": (sum(r.registered for r in counted) / len(counted))
+        if counted and registrable is not None else float("nan"),
         "by_source": by_source,
         "registered_median_m": med(err["registered"]), "registered_max_m": max(err["registered"], default=float("nan")),
         "tracked_median_m": med(err["tracked"]), "tracked_max_m": max(err["tracked"], default=float("nan")),
@@ -63,13 +72,14 @@ def continuous_stats(rows, gt: dict, scored: set | None = None) -> dict:
 
 
 def format_continuous(results: list[tuple[str, dict]]) -> str:
-    head = ("run", "pose after 1st", "reg", "trk", "gated", "lost", "pruned", "reg med/max m", "trk med/max m",
+    head = ("run", "pose after 1st", "outside turns", "reg", "trk", "gated", "lost", "pruned", "reg med/max m", "trk med/max m",
             ">1m", ">5m", "NEES", "frame ms med/p95")
     lines = [" | ".join(head), " | ".join("---" for _ in head)]
     for label, s in results:
         b = s["by_source"]
         lines.append(" | ".join([
-            label, f"{100 * s['coverage_after_first']:.1f} %", str(b.get("registered", 0)), str(b.get("tracked", 0)),
+            label, f"{100 * s['coverage_after_first']:.1f} %", f"{100 * s.get('coverage_registrable', float('nan')):.1f} %",
+            str(b.get("registered", 0)), str(b.get("tracked", 0)),
             str(b.get("gated", 0)), str(b.get("lost", 0)), str(b.get("pruned", 0)),
             f"{s['registered_median_m']:.3f} / {s['registered_max_m']:.3f}",
             f"{s['tracked_median_m']:.3f} / {s['tracked_max_m']:.3f}", str(s["over_1m"]), str(s["over_5m"]),

@@ -81,6 +81,7 @@ class TrackedPose:
     num_points: int          # correspondences tracked into this frame
     num_inliers: int         # of which PnP inliers (the set kept for the next frame)
     reseeded: bool           # a registration's correspondences joined at this frame
+    residual_px: float = 0.0 # a-posteriori pixel noise of the inliers: sqrt(sum r^2 / (2N - 6))
 
 
 def pose_jacobian(R_cw: np.ndarray, t_cw: np.ndarray, points3d: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -116,6 +117,19 @@ def pose_covariance(R_cw: np.ndarray, t_cw: np.ndarray, points3d: np.ndarray, K:
     except np.linalg.LinAlgError:
         return np.eye(6) * 1e6
     return 0.5 * (cov + cov.T)
+
+
+def residual_sigma_px(points2d: np.ndarray, points3d: np.ndarray, camera: CameraPose, qvec, tvec) -> float:
+    """The a-posteriori pixel noise of a pose over its inliers: ``sqrt(sum |r|^2 / (2N - 6))``
+    (the residual degrees of freedom of a 6-dof fit); NaN with fewer than 4 points."""
+    n = len(points2d)
+    if n < 4:
+        return float("nan")
+    R = quat_to_rotmat(qvec)
+    xc = np.asarray(points3d, np.float64) @ R.T + np.asarray(tvec, np.float64)
+    uv = (xc[:, :2] / xc[:, 2:3]) * [camera.fx, camera.fy] + [camera.cx, camera.cy]
+    r2 = float(np.sum((uv - np.asarray(points2d, np.float64)) ** 2))
+    return float(np.sqrt(r2 / max(1, 2 * n - 6)))
 
 
 def motion_only_pnp(points2d: np.ndarray, points3d: np.ndarray, camera: CameraPose, qvec, tvec,
@@ -248,7 +262,8 @@ class PoseTracker:
         self.points = tracked.subset(mask)
         R = quat_to_rotmat(q)
         cov = pose_covariance(R, t, self.points.points3d, camera.K)
-        self.pose = TrackedPose(seq, q, t, cov, len(tracked), int(mask.sum()), reseeded)
+        sigma = residual_sigma_px(self.points.points2d, self.points.points3d, camera, q, t)
+        self.pose = TrackedPose(seq, q, t, cov, len(tracked), int(mask.sum()), reseeded, sigma)
         return self.pose
 
     # ------------------------------------------------------------ internals
