@@ -31,7 +31,10 @@ The gates (:mod:`egoreg_ros.pose.gating`):
   (it depends on the tracked pose): it is applied only when it agrees.
 * **Motion.** While tracking, consecutive published poses never differ by more than
   ``max_head_speed_m_s`` / ``max_head_rate_deg_s`` over the frame interval (plus a small
-  noise slack): a tracked pose beyond that is ``gated`` and tracking is declared lost.
+  noise slack): a tracked pose beyond that is ``gated`` and tracking is declared lost. The
+  first pose after a re-seed is held to the same reach from the registration it was carried
+  from (a carry through a head turn's blur can keep a dozen wrong tracks whose PnP lands
+  metres away: 2.65 m once on the 20 s walk before this check).
 * **Cold start and recovery.** With no pose yet, a registration that passed the localizer's
   chance test is *provisional*: it seeds tracking, but its tracked poses are not published
   (``gated``) until a second, independent registration agrees with the tracked pose of its
