@@ -103,14 +103,17 @@ def test_xfeat_replay_at_night(bags, synthetic_xfeat_map):
 
 
 def test_continuous_replay_publishes_tracked_poses_between_registrations(bags, synthetic_map):
-    """The default node (continuous localization) at a quarter of real time with at most two
-    registrations a second (so that several finish while the clip plays, even on a loaded
-    machine, and frames come between them): poses for frames between registrations (tracked),
-    each with its image's stamp, none far from the ground truth, never stepping back in time.
-    (Unthrottled on an idle machine every kept frame is registered before the next arrives and
-    every pose is a re-seed.) Measured: worst error 0.05 m."""
-    run = run_replay(bags["day"], {"map_path": str(synthetic_map), "method": "sift", "max_registration_rate": 2.0},
-                     allocate_domain_id(), rate=0.25)
+    """The continuous node at a tenth of real time with at most two registrations a second (so
+    that registrations finish while the clip plays, even on a loaded machine, and frames come
+    between them): poses for frames between registrations (tracked), each with its image's
+    stamp, none far from the ground truth, never stepping back in time. The first registration
+    publishes (``cold_start_confirm`` off: the confirmation rule is tested without DDS in
+    test_continuous.py; with it, a stress run at load 6 finished one registration in time and
+    published nothing). (Unthrottled on an idle machine every kept frame is registered before
+    the next arrives and every pose is a re-seed.) Measured: worst error 0.05 m."""
+    run = run_replay(bags["day"], {"map_path": str(synthetic_map), "method": "sift", "max_registration_rate": 2.0,
+                                   "cold_start_confirm": False},
+                     allocate_domain_id(), rate=0.1)
     assert run.node_rc == 0 and run.play_rc == 0, run.node_log
     err = match_ground_truth(run.poses, run.ground_truth)
     c = run.counters()
