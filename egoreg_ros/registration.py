@@ -131,12 +131,17 @@ def register_frames_tracked(localizer: Localizer, frames: Iterable[Frame],
     """The continuous localizer over a frame sequence: one row per frame (see module doc).
 
     latency_s: seconds of stream time between a registration's frame and the frame at which its
-    result is applied; None: the registration's measured CPU time. ``on_row(row, FramePose)``.
+    result is applied; None: the registration's measured CPU time, with one BLAS thread as in the
+    node (:func:`~egoreg_ros.blas_threads.limit_blas_threads`: OpenBLAS's spinning threads
+    would count as registration time). ``on_row(row, FramePose)``.
     ``continuous``: a ContinuousLocalizer to use (default: a new one over ``localizer``);
     ``on_registration(JobResult)`` after each registration was judged."""
     from .continuous import ContinuousLocalizer
     cfg = localizer.config
     cl = continuous or ContinuousLocalizer(localizer, replace(cfg, track=True))
+    if latency_s is None:
+        from .blas_threads import limit_blas_threads
+        limit_blas_threads(1)
     if hasattr(localizer, "warm_up"):
         localizer.warm_up()      # as the node does at start-up: the first registration is not slower
     min_period = 1.0 / cfg.max_registration_rate if cfg.max_registration_rate > 0 else 0.0

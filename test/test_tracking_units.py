@@ -188,3 +188,25 @@ def test_nees_calibration_grid_with_the_residual_sigma_as_the_noise():
     X = np.column_stack([rng.uniform(-2, 2, 200), rng.uniform(-2, 2, 200), rng.uniform(4, 8, 200)])
     uv = X[:, :2] / X[:, 2:] * 500.0 + [320.0, 240.0] + rng.normal(0, 1.0, (200, 2))
     assert abs(residual_sigma_px(uv, X, cam, np.array([1.0, 0, 0, 0]), np.zeros(3)) - 1.0) < 0.1
+
+
+def test_blas_threads_are_limited_at_run_time_unless_the_user_chose():
+    """numpy's (and scipy's) OpenBLAS set to one thread after numpy was loaded, checked through
+    OpenBLAS's own getter; a user's OPENBLAS_NUM_THREADS wins (run in subprocesses: the count
+    is process-wide)."""
+    import subprocess
+    import sys
+    code = ("import numpy, scipy.linalg, json\n"
+            "from egoreg_ros.blas_threads import blas_threads, limit_blas_threads\n"
+            "print(json.dumps([blas_threads(), limit_blas_threads(1)]))\n")
+    import json
+    import os
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
+    before, after = json.loads(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                                              text=True, check=True).stdout)
+    if not before:
+        pytest.skip("no OpenBLAS mapped into the process (not Linux, or another BLAS)")
+    assert after and set(after.values()) == {1} and set(before) == set(after)
+    _, kept = json.loads(subprocess.run([sys.executable, "-c", code], env={**env, "OPENBLAS_NUM_THREADS": "2"},
+                                        capture_output=True, text=True, check=True).stdout)
+    assert set(kept.values()) == {2}
