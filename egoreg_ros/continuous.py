@@ -214,10 +214,10 @@ class ContinuousLocalizer:
                     # the registration's inliers carried to this frame must still give a pose within
                     # reach of the registration itself (a carry through a head turn's blur can leave
                     # a few wrong tracks whose PnP lands metres away)
-                    ok, why = within_reach(seed, wp, self.gate)
+                    ok, why = within_reach(seed, wp, self.gate, reference_only=True)
                     why = f"registration carried to this frame: {why}" if not ok else ""
                 elif last is not None and not tp.reseeded:
-                    ok, why = within_reach(last, wp, self.gate)
+                    ok, why = within_reach(last, wp, self.gate, reference_only=True)
                 if ok and provisional:
                     # seeded by a registration that awaits its confirmation: tracked, not published
                     out.source, out.reason = "gated", "tracking a registration that awaits a confirming one"

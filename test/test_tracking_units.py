@@ -97,6 +97,15 @@ def test_gates():
     assert not within_reach(_wp(0, [0, 0, 0]), _wp(1 / 30, [1.0, 0, 0]), p)[0]    # 30 m/s
     assert not within_reach(_wp(0, [0, 0, 0], 0), _wp(1 / 30, [0, 0, 0], 40), p)[0]  # 1200 deg/s
     assert within_reach(_wp(0, [0, 0, 0]), _wp(2.0, [4.0, 0, 0]), p)[0]            # 2 m/s over 2 s
+    # a tracked pose under test does not widen its own gate with its covariance (the 20 s night
+    # walk: 2.7 m off at sigma 0.95 m after a 0.04 m one)
+    good = WorldPose(0.0, np.zeros(3), np.eye(3), np.eye(3) * 0.04 ** 2)
+    bad = WorldPose(1 / 30, np.array([2.6, 0, 0]), np.eye(3), np.eye(3) * 0.95 ** 2)
+    assert within_reach(good, bad, p)[0]                       # two-sided: 3 x ~0.95 m of slack
+    ok, why = within_reach(good, bad, p, reference_only=True)
+    assert not ok and "moved 2.60 m" in why
+    assert within_reach(good, WorldPose(1 / 30, np.array([0.2, 0, 0]), np.eye(3), np.eye(3) * 0.95 ** 2), p,
+                        reference_only=True)[0]                 # night jitter of 0.2 m per frame still passes
 
 
 def test_guided_matching_picks_the_keypoint_near_the_projection():

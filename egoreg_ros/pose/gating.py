@@ -11,7 +11,8 @@ and a 3x3 position covariance (map frame, the published one: scaled to the keypo
   stays within the absolute bounds in metres and degrees.
 * :func:`within_reach`: two poses ``dt`` seconds apart are compatible with a walking head:
   ``|dc| <= v_max dt + slack_m + 3 sigma`` (sigma along the largest axis of the two position
-  covariances, at most 1 m) and angle ``<= w_max dt + slack_deg``. Two registrations confirm
+  covariances, at most 1 m; of the earlier pose alone when the later one is under test, as in
+  the tracking motion gate) and angle ``<= w_max dt + slack_deg``. Two registrations confirm
   each other with the registration gate's absolute bounds as the slack.
 """
 from __future__ import annotations
@@ -74,13 +75,18 @@ def agrees(registration: WorldPose, tracked: WorldPose, p: GateParams) -> tuple[
 
 
 def within_reach(a: WorldPose, b: WorldPose, p: GateParams, slack_m: float | None = None,
-                 slack_deg: float | None = None) -> tuple[bool, str]:
+                 slack_deg: float | None = None, reference_only: bool = False) -> tuple[bool, str]:
     """(compatible, why not) for two poses of the same head ``|b.stamp - a.stamp|`` apart: the
     distance within ``max_speed * dt`` plus the slack plus three sigma of the two position
-    covariances (along their largest axis), the angle within ``max_rate * dt`` plus the slack."""
+    covariances (along their largest axis), the angle within ``max_rate * dt`` plus the slack.
+
+    ``reference_only``: the sigma of ``a`` alone, when ``b`` is the pose under test (a tracked
+    pose against the last published one): a bad pose is also an uncertain one, and its own
+    covariance must not widen its gate (a 14-point tracking PnP 2.7 m off with sigma 0.95 m
+    passed the two-sided 3 m reach on the 20 s night walk)."""
     dt = abs(float(b.stamp) - float(a.stamp))
     d, ang = distance_m(a, b), angle_deg(a, b)
-    S = np.asarray(a.cov_position, float) + np.asarray(b.cov_position, float)
+    S = np.asarray(a.cov_position, float) + (0.0 if reference_only else np.asarray(b.cov_position, float))
     sigma = float(np.sqrt(max(np.linalg.eigvalsh(0.5 * (S + S.T)).max(), 0.0))) if np.all(np.isfinite(S)) else 0.0
     reach_m = p.max_speed_m_s * dt + (p.slack_m if slack_m is None else slack_m) + 3.0 * min(sigma, 1.0)
     reach_deg = p.max_rate_deg_s * dt + (p.slack_deg if slack_deg is None else slack_deg)
