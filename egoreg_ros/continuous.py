@@ -31,10 +31,12 @@ The gates (:mod:`egoreg_ros.pose.gating`):
   (it depends on the tracked pose): it is applied only when it agrees.
 * **Motion.** While tracking, consecutive published poses never differ by more than
   ``max_head_speed_m_s`` / ``max_head_rate_deg_s`` over the frame interval (plus a small
-  noise slack): a tracked pose beyond that is ``gated`` and tracking is declared lost. The
-  first pose after a re-seed is held to the same reach from the registration it was carried
-  from (a carry through a head turn's blur can keep a dozen wrong tracks whose PnP lands
-  metres away: 2.65 m once on the 20 s walk before this check).
+  noise slack, and three sigma of the last published pose's covariance, not of the pose under
+  test: a 14-point tracking PnP 2.65 m off with sigma 0.95 m passed a gate widened by its own
+  covariance on the 20 s night walk): a tracked pose beyond that is ``gated`` and tracking is
+  declared lost. The first pose after a re-seed is held to the same reach from the
+  registration it was carried from (a carry through a head turn's blur can keep a few wrong
+  tracks whose PnP lands metres away; tested with a forged carry).
 * **Cold start and recovery.** With no pose yet, a registration that passed the localizer's
   chance test is *provisional*: it seeds tracking, but its tracked poses are not published
   (``gated``) until a second, independent registration agrees with the tracked pose of its

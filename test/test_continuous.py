@@ -183,9 +183,9 @@ def test_tracking_lost_on_a_blank_frame_then_recovered_by_the_next_registration(
 
 
 def test_a_registration_carried_to_a_pose_out_of_its_reach_is_gated(localizer, walk):
-    """A carry that goes wrong (here: the carried 2D-3D set shifted by 3 m, as a few wrong
-    tracks through a head turn's blur did on the 20 s walk, 2.65 m off): the first pose after
-    the re-seed is checked against the registration itself, so it is gated, not published."""
+    """A carry that goes wrong (here: the carried 2D-3D set shifted by 3 m; a few wrong tracks
+    through a head turn's blur can do the same): the first pose after the re-seed is checked
+    against the registration itself, so it is gated, not published."""
     from egoreg_ros.frontend.tracker import Correspondences
     _, gt, frames = walk
     cl = ContinuousLocalizer(localizer, LocalizerConfig(map_path=localizer.config.map_path, method="sift"))
