@@ -14,7 +14,7 @@ pytest.importorskip("std_srvs")
 import ros_harness as H  # noqa: E402
 
 
-def _call(node, srv_type, name, request, timeout=20.0):
+def _call(node, srv_type, name, request, timeout=60.0):
     client = node.create_client(srv_type, name)
     try:
         assert client.wait_for_service(timeout_sec=timeout), f"no service {name}"
@@ -55,7 +55,7 @@ def rig_node(tmp_path):
     node = H.start_node(domain, {}, node_script=H.FAKE_NODE, params_file=str(params),
                         ros_args=["-r", "__ns:=/rig"])
     try:
-        assert collector.wait_for(lambda c: c.pose_publishers() > 0 or node.poll() is not None, 60), node.log()
+        assert collector.wait_for(lambda c: c.pose_publishers() > 0 or node.poll() is not None, 180), node.log()
         assert node.poll() is None, node.log()
         yield collector, node, map_dir
     finally:
@@ -69,7 +69,7 @@ def test_namespaced_node_reads_the_params_file_and_relative_topics(rig_node):
     fqn = "/rig/egoreg_localizer"
     assert _get(collector.node, fqn, "map_frame_id", "camera_fx", "image_topic") == ["rig_map", 81.0,
                                                                                     "camera/image_raw"]
-    assert collector.wait_for(lambda c: c.node.count_subscribers("/rig/camera/image_raw") > 0, 10)
+    assert collector.wait_for(lambda c: c.node.count_subscribers("/rig/camera/image_raw") > 0, 60)
     assert collector.node.count_subscribers("/rig/camera/camera_info") > 0
     assert collector.node.count_subscribers("/camera/image_raw") == 0
     assert "ignoring unknown parameter 'retrieval_topk' (did you mean 'retrieval_top_k'?)" in node.log()
@@ -105,11 +105,11 @@ def test_reset_and_reload_map_services(rig_node):
     r = _call(collector.node, Trigger, f"{fqn}/reload_map", Trigger.Request())
     assert r.success, r.message
     assert collector.wait_for(lambda c: c.diagnostics and c.diagnostics[-1].values.get("map_generation") == "2"
-                              and c.diagnostics[-1].values.get("map_status") == "loaded", 30), node.log()
+                              and c.diagnostics[-1].values.get("map_status") == "loaded", 120), node.log()
     # a map_path change loads in the background too
     (res,) = _set(collector.node, fqn, map_path=str(map_dir) + "/")
     assert res.successful, res.reason
-    assert collector.wait_for(lambda c: c.diagnostics[-1].values.get("map_generation") == "3", 30), node.log()
+    assert collector.wait_for(lambda c: c.diagnostics[-1].values.get("map_generation") == "3", 120), node.log()
     assert "Traceback" not in node.log()
 
 

@@ -34,7 +34,7 @@ def _real_node(params: dict):
     node = H.start_node(domain, params)
     procs = {"domain": domain, "collector": collector, "node": node, "play": None}
     try:
-        assert collector.wait_for(lambda c: c.pose_publishers() > 0 or node.poll() is not None, 90), node.log()
+        assert collector.wait_for(lambda c: c.pose_publishers() > 0 or node.poll() is not None, 180), node.log()
         assert node.poll() is None, node.log()
         yield procs
     finally:
@@ -82,9 +82,9 @@ def test_map_replaced_and_reloaded_during_a_replay_gives_no_mixed_pose(day_bag, 
         shutil.rmtree(served)
         shutil.copytree(other, served)                 # another build, in place
         client = collector.node.create_client(Trigger, f"/{H.NODE_NAME}/reload_map")
-        assert client.wait_for_service(timeout_sec=20)
+        assert client.wait_for_service(timeout_sec=60)
         fut = client.call_async(Trigger.Request())
-        assert collector.wait_for(lambda c: fut.done(), 20) and fut.result().success, fut.result()
+        assert collector.wait_for(lambda c: fut.done(), 60) and fut.result().success, fut.result()
         assert collector.wait_for(lambda c: c.diagnostics and c.diagnostics[-1].values.get("map_generation") == "2",
                                   60), node.log()
         assert play.wait(120) == 0, play.log()

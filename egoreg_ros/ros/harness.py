@@ -295,12 +295,13 @@ class ReplayRun:
 
 
 def run_replay(bag, params: dict, domain_id: int, *, node_script: str | None = None, env: dict | None = None,
-               rate: float = 1.0, restamp: bool = False, startup_timeout: float = 30.0,
+               rate: float = 1.0, restamp: bool = False, startup_timeout: float = 180.0,
                play_timeout: float = 120.0, settle_s: float = 1.5, stop_signal: int = signal.SIGINT,
                play_qos: str = "reliable", play_env: dict | None = None) -> ReplayRun:
     """Node + ``egoreg bag play`` in subprocesses, this process collecting like an AR app.
 
-    Waits for the node's ~/pose publisher, plays the bag once all played topics have a
+    Waits for the node's ~/pose publisher (``startup_timeout``: generous, a loaded machine took
+    over 30 s to start an XFeat node; the wait ends as soon as it is up), plays the bag once all played topics have a
     subscriber, waits after the playback until no pose has arrived for ``settle_s`` and the
     node's diagnostics account for every frame (:func:`worker_idle`), then stops the node
     with ``stop_signal`` (its exit status is returned, 0 on a clean stop).
