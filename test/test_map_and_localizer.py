@@ -45,8 +45,8 @@ def test_missing_partial_damaged_and_old_maps(map_dir, tmp_path):
         LocalizationMap(tmp_path / "empty")
     partial = tmp_path / "partial"
     shutil.copytree(map_dir, partial)
-    (partial / "features" / "sift.npz").unlink()
-    with pytest.raises(MapError, match="partial map, missing features/sift.npz"):
+    (partial / "features" / "sift" / "descriptors.npy").unlink()
+    with pytest.raises(MapError, match="partial map, missing features/sift/descriptors.npy"):
         LocalizationMap(partial)
     damaged = tmp_path / "damaged"
     shutil.copytree(map_dir, damaged)

@@ -21,15 +21,28 @@ def register(sub) -> None:
                    help="comma-separated feature sets to store: sift (always, the SfM runs on it), xfeat")
     b.add_argument("--matching", default="auto", choices=["auto", "exhaustive", "sequential", "retrieval"],
                    help="pair selection: exhaustive up to 100 images, else retrieval-based (auto)")
+    b.add_argument("--retrieval-pairs", type=int, default=20, metavar="K",
+                   help="retrieval-based pairs: each image with its K most similar images (default 20)")
     b.add_argument("--single-camera", action="store_true", help="all images share one camera (a video)")
-    b.add_argument("--xfeat-matcher", default="xfeat_lg", choices=["xfeat_lg", "xfeat"],
-                   help="matcher of map image pairs whose XFeat matches are triangulated (default xfeat_lg: "
-                        "more points; xfeat: mutual nearest neighbours, several times faster)")
+    b.add_argument("--xfeat-matcher", default="auto", choices=["auto", "xfeat_lg", "xfeat"],
+                   help="matcher of map image pairs whose XFeat matches are triangulated (xfeat_lg: LighterGlue, "
+                        "more points; xfeat: mutual nearest neighbours, several times faster; auto (default): "
+                        "xfeat_lg up to 50 images, xfeat above)")
     b.add_argument("--xfeat-max-size", type=int, default=1024,
                    help="XFeat input resolution for the map images, longer side (default 1024)")
     b.add_argument("--max-keypoints", type=int, default=4000, help="SIFT keypoints per image (default 4000)")
     b.add_argument("--overwrite", action="store_true", help="replace an existing map (only once the new one is complete)")
     b.add_argument("--seed", type=int, default=0, help="random seed (SfM, vocabulary)")
+    b.add_argument("--resume", action="store_true",
+                   help="continue an interrupted build from its work folder: finished feature extraction, "
+                        "pair matching and SfM are read back, not recomputed")
+    b.add_argument("--work-dir", help="work folder of the build's stages (default: OUT.work; removed once the "
+                                      "map is written)")
+    b.add_argument("--keep-work", action="store_true", help="keep the work folder after a successful build")
+    b.add_argument("--stop-after", choices=["extract", "match", "reconstruct"],
+                   help="stop after this stage, keeping the work folder (continue with --resume); exit status 3")
+    from ..parallel import add_arguments
+    add_arguments(b)
     b.set_defaults(func=_build)
 
     i = msub.add_parser("info", help="summarise a map", description="Print a map's summary.")
@@ -40,13 +53,31 @@ def register(sub) -> None:
 
 
 def _build(args) -> int:
-    from ..map.build import MapBuildOptions, build_map
+    import sys
+
+    from ..parallel import executor_from_args
+    from ..map.build import BuildInterrupted, MapBuildOptions, build_map
+    from . import CliError
     feats = [f.strip() for f in args.features.split(",") if f.strip()]
+    if args.retrieval_pairs < 1:
+        raise CliError("--retrieval-pairs must be >= 1")
     opts = MapBuildOptions(features=feats, matching=args.matching, single_camera=args.single_camera,
                            sift_max_keypoints=args.max_keypoints, seed=args.seed, xfeat_matcher=args.xfeat_matcher,
-                           xfeat_max_size=args.xfeat_max_size)
-    path = build_map(args.images, args.out, names_file=args.names_file, cameras_csv=args.cameras,
-                     align_csv=args.align, options=opts, overwrite=args.overwrite)
+                           xfeat_max_size=args.xfeat_max_size, retrieval_pairs=args.retrieval_pairs,
+                           resume=args.resume, work_dir=args.work_dir, keep_work=args.keep_work,
+                           stop_after=args.stop_after)
+    try:
+        executor = executor_from_args(args)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    try:
+        path = build_map(args.images, args.out, names_file=args.names_file, cameras_csv=args.cameras,
+                         align_csv=args.align, options=opts, overwrite=args.overwrite, executor=executor)
+    except BuildInterrupted as exc:
+        print(f"egoreg map: {exc}", file=sys.stderr)
+        return 3
+    finally:
+        executor.close()
     print(f"map written: {path}")
     return 0
 
@@ -58,7 +89,8 @@ def _info(args) -> int:
         print(json.dumps(s, indent=2))
         return 0
     print(f"map {s['path']}  (format version {s['format version']}, created {s['created']})")
-    print(f"  database images: {s['database images']}   3D points: {s['3D points']}")
+    print(f"  database images: {s['database images']}   3D points: {s['3D points']}   "
+          f"on disk: {s['bytes on disk'] / 1e6:.1f} MB")
     for kind, f in s["features"].items():
         frac = f["with 3D point"] / max(f["keypoints"], 1)
         extra = f"  extras: {', '.join(f['extras'])}" if f["extras"] else ""
@@ -75,6 +107,8 @@ def _info(args) -> int:
         t = st.get("timings", {})
         if t:
             print("  build time: " + ", ".join(f"{k[:-2]} {v:.1f} s" for k, v in t.items()))
+        if st.get("peak_rss_mb"):
+            print(f"  build peak RSS: {st['peak_rss_mb']:.0f} MB ({st.get('executor', '')})")
     a = s.get("alignment")
     if a:
         print(f"  aligned to ground truth: scale {a['scale']:.4g}, centre RMS {a['center_rms_m']:.3f} m "

@@ -1,25 +1,39 @@
 """On-disk format of a localization map, and the reader the registration uses.
 
-A map is a folder::
+A map is a folder (format version 2)::
 
     MAP/
-      manifest.json            format name + version, parameters, statistics, alignment,
-                               sha256 and size of every other file
+      manifest.json            format name + version, build id, parameters, statistics,
+                               alignment, sha256 and size of every other file
       reconstruction/          the COLMAP model (cameras/images/points3D ... .bin)
       cameras.csv              database images: intrinsics + pose (cameras.csv format,
                                OpenCV pixel convention, in the map's (aligned) frame)
       points3D.npz             ids (P,), xyz (P, 3) float64, track_length (P,)
-      features/<kind>.npz      per database image, concatenated: keypoints, scales,
-                               orientations, descriptors (float16), scores, point3D_ids
-                               (int64, -1 = none), with names and offsets (n+1,)
-      features/<kind>.extras.npz  optional per-keypoint arrays precomputed for matchers
-                               (e.g. the paper's context descriptors), same offsets
-      retrieval/<kind>.npz     visual vocabulary + tf-idf inverted file (retrieval.py)
+      features/<kind>/         one .npy per array, per database image concatenated:
+                               keypoints (K, 2) f4, scales, orientations, scores (K,) f4,
+                               descriptors (K, D) f2, point3D_ids (K,) i8 (-1 = none),
+                               names (n,), offsets (n+1,) i8, image_sizes (n, 2) i8
+      features/<kind>/extra.<name>.npy (+ extra.<name>.scale.npy)
+                               per-keypoint arrays precomputed for matchers (the paper's
+                               context descriptors), same offsets; float arrays are stored
+                               as int8 with one float16 scale per row (``quantize_rows``)
+      retrieval/<kind>.npz     visual vocabulary + tf-idf inverted file (retrieval.py; a
+                               two-level vocabulary for large maps, retrieval/vocab_tree.py)
+
+Version 1 (still read) kept each kind's arrays in one ``features/<kind>.npz`` (+
+``.extras.npz``, float16), which a reader must decompress whole. Version 2's .npy files are
+memory-mapped: loading a 1,000-photo map touches only the manifest, cameras, 3D points and
+the retrieval index, and a database image's arrays are read when it is first retrieved
+(then kept in an LRU cache of ``cache_images`` images).
 
 The writer builds the folder under a temporary name beside the target and renames it into
 place, so a failed build never leaves a half map, and an existing map is replaced only
 once the new one is complete. The reader checks the manifest's format and version and every
-file's checksum and says what is wrong with an old, partial or damaged map.
+file's size and checksum, and says what is wrong with an old, partial or damaged map. It
+opens every file once, when the map is loaded, and reads (or maps) each from that open
+file: a map replaced on disk while it is loaded (a new build renamed into place) can never
+have its new feature files joined to the old 3D points; the COLMAP model, read only on
+demand, is checked against the loaded manifest then.
 """
 from __future__ import annotations
 
@@ -30,6 +44,8 @@ import logging
 import os
 import shutil
 import tempfile
+import uuid
+from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
@@ -42,8 +58,12 @@ from ..matchers.base import DbImage
 log = logging.getLogger(__name__)
 
 MAP_FORMAT = "egoreg_ros-map"
-MAP_FORMAT_VERSION = 1
+MAP_FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 MANIFEST = "manifest.json"
+FEATURE_ARRAYS = ("names", "offsets", "image_sizes", "keypoints", "scales", "orientations", "descriptors",
+                  "scores", "point3D_ids")
+DEFAULT_CACHE_IMAGES = 128   # database images whose arrays stay decoded (LRU)
 
 
 class MapError(Exception):
@@ -80,20 +100,39 @@ def features_to_arrays(names: list[str], feats: list[Features], point3D_ids: lis
     }
 
 
+def quantize_rows(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """float rows -> (int8 rows, float16 scale per row) with x ~ q * scale / 127 (error at
+    most 1/254 of the row's largest magnitude)."""
+    x = np.asarray(x, np.float32)
+    scale = np.abs(x).max(axis=1) if len(x) else np.zeros(0, np.float32)
+    scale = scale.astype(np.float16).astype(np.float32)
+    scale[scale == 0] = 1.0
+    q = np.clip(np.round(x * (127.0 / scale[:, None])), -127, 127).astype(np.int8)
+    return q, scale.astype(np.float16)
+
+
+def dequantize_rows(q: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    return np.asarray(q, np.float32) * (np.asarray(scale, np.float32)[:, None] / 127.0)
+
+
 class MapWriter:
     """Write a map into a temporary folder; ``commit()`` renames it into place.
 
     Use as a context manager: if the block raises, the temporary folder is removed and any
-    existing map at ``out`` is left untouched.
+    existing map at ``out`` is left untouched. ``version=1`` writes the old feature layout
+    (tests of the version-1 reader).
     """
 
-    def __init__(self, out, overwrite: bool = False):
+    def __init__(self, out, overwrite: bool = False, version: int = MAP_FORMAT_VERSION):
         self.out = Path(out)
         if self.out.exists() and not overwrite:
             raise MapError(f"{self.out} already exists (use --overwrite to replace it)")
+        if version not in READABLE_VERSIONS:
+            raise ValueError(f"cannot write map format version {version}")
+        self.version = version
         self.out.parent.mkdir(parents=True, exist_ok=True)
         self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.building-", dir=self.out.parent))
-        self.manifest: dict = {"format": MAP_FORMAT, "version": MAP_FORMAT_VERSION}
+        self.manifest: dict = {"format": MAP_FORMAT, "version": version, "build_id": uuid.uuid4().hex}
         self._committed = False
 
     def __enter__(self) -> "MapWriter":
@@ -112,6 +151,10 @@ class MapWriter:
         with open(self.path(rel), "wb") as f:
             np.savez(f, **arrays)
 
+    def save_npy(self, rel: str, array: np.ndarray) -> None:
+        with open(self.path(rel), "wb") as f:
+            np.save(f, np.ascontiguousarray(array), allow_pickle=False)
+
     def write_reconstruction(self, reconstruction) -> None:
         d = self.path("reconstruction")
         d.mkdir(exist_ok=True)
@@ -121,9 +164,22 @@ class MapWriter:
         write_cameras_csv(self.path("cameras.csv"), cameras)
 
     def write_features(self, kind: str, names, feats, point3D_ids, extras: dict | None = None) -> None:
-        self.save_npz(f"features/{kind}.npz", features_to_arrays(list(names), list(feats), list(point3D_ids)))
-        if extras:
-            self.save_npz(f"features/{kind}.extras.npz", extras)
+        arrays = features_to_arrays(list(names), list(feats), list(point3D_ids))
+        if self.version == 1:
+            self.save_npz(f"features/{kind}.npz", arrays)
+            if extras:
+                self.save_npz(f"features/{kind}.extras.npz", extras)
+            return
+        for k, a in arrays.items():
+            self.save_npy(f"features/{kind}/{k}.npy", a.astype(str) if k == "names" else a)
+        for k, a in (extras or {}).items():
+            a = np.asarray(a)
+            if a.ndim == 2 and a.dtype.kind == "f":
+                q, scale = quantize_rows(a)
+                self.save_npy(f"features/{kind}/extra.{k}.npy", q)
+                self.save_npy(f"features/{kind}/extra.{k}.scale.npy", scale)
+            else:
+                self.save_npy(f"features/{kind}/extra.{k}.npy", a)
 
     def commit(self, **manifest) -> Path:
         """Checksum every file, write the manifest, and rename the folder into place."""
@@ -181,10 +237,24 @@ def read_manifest(path) -> dict:
         raise MapError(f"{mf}: unreadable manifest ({exc})") from None
     if manifest.get("format") != MAP_FORMAT:
         raise MapError(f"{path}: not an egoreg map (format {manifest.get('format')!r})")
-    if manifest.get("version") != MAP_FORMAT_VERSION:
+    if manifest.get("version") not in READABLE_VERSIONS:
         raise MapError(f"{path}: map format version {manifest.get('version')}, this egoreg_ros reads "
-                       f"version {MAP_FORMAT_VERSION}; rebuild it with `egoreg map build`")
+                       f"versions {' and '.join(map(str, READABLE_VERSIONS))}; rebuild it with `egoreg map build`")
     return manifest
+
+
+def _check_file(path: Path, rel: str, meta: dict, f, checksums: bool) -> None:
+    size = os.fstat(f.fileno()).st_size
+    if size != meta.get("bytes"):
+        raise MapError(f"{path}: damaged map, {rel} has {size} bytes, manifest says {meta.get('bytes')}")
+    if checksums:
+        h = hashlib.sha256()
+        f.seek(0)
+        for chunk in iter(lambda: f.read(1 << 22), b""):
+            h.update(chunk)
+        f.seek(0)
+        if h.hexdigest() != meta.get("sha256"):
+            raise MapError(f"{path}: damaged map, checksum mismatch for {rel}")
 
 
 def verify_files(path, manifest: dict, checksums: bool = True) -> None:
@@ -194,37 +264,153 @@ def verify_files(path, manifest: dict, checksums: bool = True) -> None:
         p = path / rel
         if not p.is_file():
             raise MapError(f"{path}: partial map, missing {rel}")
-        if p.stat().st_size != meta.get("bytes"):
-            raise MapError(f"{path}: damaged map, {rel} has {p.stat().st_size} bytes, manifest says {meta.get('bytes')}")
-        if checksums and _sha256(p) != meta.get("sha256"):
-            raise MapError(f"{path}: damaged map, checksum mismatch for {rel}")
+        with open(p, "rb") as f:
+            _check_file(path, rel, meta, f, checksums)
     for required in ("cameras.csv", "points3D.npz"):
         if required not in files:
             raise MapError(f"{path}: partial map, manifest lists no {required}")
 
 
-class LocalizationMap:
-    """A map loaded for registration: database images, their features, 3D points, retrieval."""
+def _memmap_npy(f) -> np.ndarray:
+    """A read-only memory map of the .npy file open as ``f`` (the open file, not its path)."""
+    f.seek(0)
+    version = np.lib.format.read_magic(f)
+    if version == (1, 0):
+        shape, fortran, dtype = np.lib.format.read_array_header_1_0(f)
+    else:
+        shape, fortran, dtype = np.lib.format.read_array_header_2_0(f)
+    if dtype.hasobject:
+        raise ValueError("object arrays are not allowed in a map")
+    offset = f.tell()
+    if int(np.prod(shape)) == 0:
+        return np.zeros(shape, dtype)
+    return np.memmap(f, dtype=dtype, mode="r", offset=offset, shape=shape, order="F" if fortran else "C")
 
-    def __init__(self, path, verify_checksums: bool = True):
+
+def _fd_path(f, fallback: Path) -> Path:
+    p = Path(f"/proc/self/fd/{f.fileno()}")
+    return p if p.exists() else fallback
+
+
+class _Kind:
+    """The feature arrays of one kind (memory-mapped for version 2, in memory for version 1)."""
+
+    def __init__(self, arrays: dict, extras: dict):
+        self.arrays = arrays
+        self.names = [str(n) for n in arrays["names"]]
+        self.index = {n: i for i, n in enumerate(self.names)}
+        self.offsets = np.asarray(arrays["offsets"], np.int64)
+        self.image_sizes = np.asarray(arrays["image_sizes"], np.int64).reshape(-1, 2)
+        self.extras = extras            # name -> (values, per-row scale or None)
+
+    def slice(self, key: str, s: int, e: int) -> np.ndarray:
+        return np.array(self.arrays[key][s:e])
+
+
+class LocalizationMap:
+    """A map loaded for registration: database images, their features, 3D points, retrieval.
+
+    ``cache_images``: database images (per feature kind) whose decoded arrays are kept, least
+    recently used dropped first; the rest stay on disk (memory-mapped) until retrieved."""
+
+    def __init__(self, path, verify_checksums: bool = True, cache_images: int = DEFAULT_CACHE_IMAGES):
         self.path = Path(path)
         self.manifest = read_manifest(self.path)
-        verify_files(self.path, self.manifest, checksums=verify_checksums)
+        self.version = int(self.manifest["version"])
+        self.build_id = self.manifest.get("build_id")
+        self.cache_images = max(1, int(cache_images))
+        files = self.manifest.get("files", {})
+        for required in ("cameras.csv", "points3D.npz"):
+            if required not in files:
+                raise MapError(f"{self.path}: partial map, manifest lists no {required}")
+        self._files: dict = {}
         try:
-            self.cameras: dict[str, CameraPose] = read_cameras_csv(self.path / "cameras.csv")
-            with np.load(self.path / "points3D.npz") as z:
+            for rel, meta in files.items():
+                p = self.path / rel
+                try:
+                    f = open(p, "rb")
+                except FileNotFoundError:
+                    raise MapError(f"{self.path}: partial map, missing {rel}") from None
+                except OSError as exc:
+                    raise MapError(f"{self.path}: cannot read {rel} ({exc.strerror or exc})") from None
+                self._files[rel] = f
+                if not rel.startswith("reconstruction/"):
+                    _check_file(self.path, rel, meta, f, verify_checksums)
+                else:
+                    _check_file(self.path, rel, meta, f, False)
+            self._verify_checksums = verify_checksums
+            self.cameras: dict[str, CameraPose] = read_cameras_csv(_fd_path(self._files["cameras.csv"],
+                                                                            self.path / "cameras.csv"))
+            with np.load(self._file("points3D.npz")) as z:
                 ids, xyz = z["ids"].astype(np.int64), z["xyz"].astype(np.float64)
+            self._kinds = {k: self._open_kind(k) for k in self.feature_kinds}
+        except MapError:
+            self.close()
+            raise
         except (OSError, ValueError, KeyError) as exc:
+            self.close()
             raise MapError(f"{self.path}: damaged map ({exc})") from None
+        # memory maps hold their own reference to the file; only the lazily read retrieval
+        # indexes keep their open file
+        for rel in [r for r in self._files if not r.startswith("retrieval/")]:
+            self._files.pop(rel).close()
         self.point_ids = ids
         self.points_xyz = xyz
-        self._row_of_point = {int(i): r for r, i in enumerate(ids)}
-        order = np.argsort(ids)
+        order = np.argsort(ids, kind="stable")
         self._sorted_ids, self._sorted_rows = ids[order], order
-        self._features: dict[str, dict] = {}
-        self._extras: dict[str, dict] = {}
         self._retrieval: dict = {}
-        self._db_cache: dict = {}
+        self._db_cache: OrderedDict = OrderedDict()
+        self.cache_misses = 0
+
+    def close(self) -> None:
+        for f in getattr(self, "_files", {}).values():
+            try:
+                f.close()
+            except OSError:
+                pass
+
+    def __del__(self):
+        self.close()
+
+    def _file(self, rel: str):
+        f = self._files.get(rel)
+        if f is None:
+            raise MapError(f"{self.path}: partial map, manifest lists no {rel}")
+        f.seek(0)
+        return f
+
+    def _open_kind(self, kind: str) -> _Kind:
+        if self.version == 1:
+            rel = f"features/{kind}.npz"
+            if rel not in self._files:
+                raise MapError(f"{self.path}: partial map, manifest lists no {rel}")
+            with np.load(self._file(rel)) as z:
+                a = {k: z[k] for k in z.files}
+            a["descriptors"] = a["descriptors"].astype(np.float32)
+            extras = {}
+            if f"features/{kind}.extras.npz" in self._files:
+                with np.load(self._file(f"features/{kind}.extras.npz")) as z:
+                    extras = {k: (z[k].astype(np.float32), None) for k in z.files}
+            return _Kind(a, extras)
+        a = {}
+        for k in FEATURE_ARRAYS:
+            rel = f"features/{kind}/{k}.npy"
+            if rel not in self._files:
+                raise MapError(f"{self.path}: partial map, manifest lists no {rel}")
+            a[k] = _memmap_npy(self._file(rel)) if k not in ("names", "offsets", "image_sizes") else \
+                np.load(self._file(rel), allow_pickle=False)
+        extras = {}
+        prefix = f"features/{kind}/extra."
+        for rel in self._files:
+            if rel.startswith(prefix) and not rel.endswith(".scale.npy"):
+                name = rel[len(prefix):-len(".npy")]
+                scale_rel = f"{prefix}{name}.scale.npy"
+                scale = np.load(self._file(scale_rel), allow_pickle=False) if scale_rel in self._files else None
+                extras[name] = (_memmap_npy(self._file(rel)), scale)
+        n = len(a["names"])
+        if len(a["offsets"]) != n + 1 or int(a["offsets"][-1]) != len(a["keypoints"]):
+            raise MapError(f"{self.path}: damaged map, {kind} offsets do not match its arrays")
+        return _Kind(a, extras)
 
     # --------------------------------------------------------- contents
     @property
@@ -233,49 +419,43 @@ class LocalizationMap:
 
     @property
     def db_names(self) -> list[str]:
-        return list(self._feature_arrays(self.feature_kinds[0])["names"])
+        return list(self._kind(self.feature_kinds[0]).names)
 
-    def _feature_arrays(self, kind: str) -> dict:
-        if kind not in self._features:
-            p = self.path / "features" / f"{kind}.npz"
-            if kind not in self.feature_kinds or not p.is_file():
-                raise MapError(f"{self.path}: the map has no {kind} features (it has: "
-                               f"{', '.join(self.feature_kinds) or 'none'}); rebuild with "
-                               f"`egoreg map build --features {kind}`")
-            with np.load(p) as z:
-                a = {k: z[k] for k in z.files}
-            a["names"] = [str(n) for n in a["names"]]
-            a["index"] = {n: i for i, n in enumerate(a["names"])}
-            a["descriptors"] = a["descriptors"].astype(np.float32)
-            self._features[kind] = a
-        return self._features[kind]
-
-    def _extra_arrays(self, kind: str) -> dict:
-        if kind not in self._extras:
-            p = self.path / "features" / f"{kind}.extras.npz"
-            if p.is_file():
-                with np.load(p) as z:
-                    self._extras[kind] = {k: z[k].astype(np.float32) for k in z.files}
-            else:
-                self._extras[kind] = {}
-        return self._extras[kind]
+    def _kind(self, kind: str) -> _Kind:
+        k = getattr(self, "_kinds", {}).get(kind)
+        if k is None:
+            raise MapError(f"{self.path}: the map has no {kind} features (it has: "
+                           f"{', '.join(self.feature_kinds) or 'none'}); rebuild with "
+                           f"`egoreg map build --features {kind}`")
+        return k
 
     def db_image(self, name_or_index, kind: str = "sift") -> DbImage:
-        a = self._feature_arrays(kind)
-        i = a["index"][name_or_index] if isinstance(name_or_index, str) else int(name_or_index)
+        K = self._kind(kind)
+        i = K.index[name_or_index] if isinstance(name_or_index, str) else int(name_or_index)
         key = (kind, i)
-        if key not in self._db_cache:
-            s, e = int(a["offsets"][i]), int(a["offsets"][i + 1])
-            name = a["names"][i]
-            f = Features(a["keypoints"][s:e], a["scales"][s:e], a["orientations"][s:e],
-                         a["descriptors"][s:e], a["scores"][s:e], tuple(int(v) for v in a["image_sizes"][i]), kind)
-            extras = {k: v[s:e] for k, v in self._extra_arrays(kind).items()}
-            self._db_cache[key] = DbImage(name=name, features=f, point3D_ids=a["point3D_ids"][s:e],
-                                          camera=self.cameras.get(name), extras=extras)
-        return self._db_cache[key]
+        db = self._db_cache.get(key)
+        if db is not None:
+            self._db_cache.move_to_end(key)
+            return db
+        self.cache_misses += 1
+        s, e = int(K.offsets[i]), int(K.offsets[i + 1])
+        name = K.names[i]
+        f = Features(K.slice("keypoints", s, e), K.slice("scales", s, e), K.slice("orientations", s, e),
+                     np.asarray(K.arrays["descriptors"][s:e], np.float32), K.slice("scores", s, e),
+                     tuple(int(v) for v in K.image_sizes[i]), kind)
+        extras = {}
+        for k, (values, scale) in K.extras.items():
+            extras[k] = (np.asarray(values[s:e], np.float32) if scale is None
+                         else dequantize_rows(values[s:e], scale[s:e]))
+        db = DbImage(name=name, features=f, point3D_ids=np.asarray(K.arrays["point3D_ids"][s:e], np.int64),
+                     camera=self.cameras.get(name), extras=extras)
+        self._db_cache[key] = db
+        while len(self._db_cache) > self.cache_images:
+            self._db_cache.popitem(last=False)
+        return db
 
     def num_db_images(self, kind: str = "sift") -> int:
-        return len(self._feature_arrays(kind)["names"])
+        return len(self._kind(kind).names)
 
     def xyz(self, point3D_ids: np.ndarray) -> np.ndarray:
         """World coordinates of the given 3D point ids (all must exist)."""
@@ -288,16 +468,24 @@ class LocalizationMap:
 
     def retrieval(self, kind: str = "sift"):
         if kind not in self._retrieval:
-            from ..retrieval.visual_words import RetrievalIndex
-            p = self.path / "retrieval" / f"{kind}.npz"
-            if not p.is_file():
+            from ..retrieval.vocab_tree import index_from_arrays
+            rel = f"retrieval/{kind}.npz"
+            if rel not in self._files:
                 raise MapError(f"{self.path}: the map has no retrieval index for {kind} features")
-            with np.load(p) as z:
-                self._retrieval[kind] = RetrievalIndex.from_arrays({k: z[k] for k in z.files})
+            with np.load(self._file(rel)) as z:
+                self._retrieval[kind] = index_from_arrays({k: z[k] for k in z.files})
         return self._retrieval[kind]
 
     def reconstruction(self):
+        """The COLMAP model, read from disk now: refused when the files on disk are no longer
+        those of the loaded map (replaced by another build meanwhile)."""
         import pycolmap
+        for rel, meta in self.manifest.get("files", {}).items():
+            if rel.startswith("reconstruction/"):
+                p = self.path / rel
+                if not p.is_file() or _sha256(p) != meta.get("sha256"):
+                    raise MapError(f"{self.path}: the map on disk changed since it was loaded ({rel} is not "
+                                   "the loaded build's); load it again")
         return pycolmap.Reconstruction(str(self.path / "reconstruction"))
 
     def summary(self) -> dict:
@@ -305,12 +493,14 @@ class LocalizationMap:
         m = self.manifest
         out = {"path": str(self.path), "format version": m.get("version"), "created": m.get("created"),
                "database images": len(self.cameras), "3D points": int(len(self.point_ids)),
+               "bytes on disk": int(sum(v.get("bytes", 0) for v in m.get("files", {}).values())),
                "features": {}}
         for kind in self.feature_kinds:
-            a = self._feature_arrays(kind)
-            pid = a["point3D_ids"]
+            K = self._kind(kind)
+            pid = np.asarray(K.arrays["point3D_ids"])
+            d = K.arrays["descriptors"]
             out["features"][kind] = {"keypoints": int(len(pid)), "with 3D point": int((pid >= 0).sum()),
-                                     "dim": int(a["descriptors"].shape[1]) if a["descriptors"].ndim == 2 else 0,
-                                     "extras": sorted(self._extra_arrays(kind))}
+                                     "dim": int(d.shape[1]) if d.ndim == 2 else 0,
+                                     "extras": sorted(K.extras)}
         out.update({k: m[k] for k in ("stats", "alignment", "retrieval", "parameters") if k in m})
         return out

@@ -131,6 +131,7 @@ class _Jobs:
     renderer: Renderer
     photos: list
     sequences: list
+    photo_times: list | None = None    # the site: time-of-day index of each photo
 
 
 _JOBS: _Jobs | None = None
@@ -151,10 +152,14 @@ def _exposure(rng, look: P.SensorLook) -> float:
 def _photo_job(i: int) -> None:
     J = _JOBS
     cam = J.photos[i]
-    r = J.renderer.render(cam)
+    day_index = None if J.photo_times is None else J.photo_times[i]
+    r = J.renderer.render(cam, day_index)
     rng = _rng(J.opts.seed, _PHOTO_NOISE, i)
     q = J.opts.photo.jpeg_quality
-    _write_image(J.root / "images" / cam.name, develop(r.day, P.DAY, _exposure(rng, P.DAY), rng), q)
+    exp_day = _exposure(rng, P.DAY)
+    if day_index is not None:
+        exp_day *= J.opts.site.times_of_day[day_index].exposure_factor
+    _write_image(J.root / "images" / cam.name, develop(r.day, P.DAY, exp_day, rng), q)
     _write_image(J.root / "images_night" / cam.name, develop(r.night, P.NIGHT, _exposure(rng, P.NIGHT), rng), q)
 
 
@@ -183,10 +188,10 @@ def _frame_job(j: int, i: int) -> tuple[CameraPose, FrameLabel]:
     return cam, FrameLabel(fname, int(blur > m.unstable_blur_px), speed, blur, frac)
 
 
-def landmark_fraction(renderer: Renderer, cam: CameraPose) -> float:
+def landmark_fraction(renderer: Renderer, cam: CameraPose, scale: float = 1 / 16) -> float:
     """Fraction of the view covered by the landmark's facades (the last plane is the ground),
-    from a 1/16-scale ray cast."""
-    idx = renderer.geometry(cam.scaled(1 / 16))[1]
+    from a ``scale`` (1/16) ray cast."""
+    idx = renderer.geometry(cam.scaled(scale))[1]
     ground = len(renderer.scene.planes) - 1
     return float(((idx >= 0) & (idx != ground)).mean())
 
@@ -242,18 +247,29 @@ def _plan_sequence(root: Path, opts: P.SynthOptions, scene, index: int) -> _Sequ
 def _build(root: Path, opts: P.SynthOptions, workers: int) -> None:
     global _JOBS
     t0 = time.perf_counter()
-    scene = build_scene(_rng(opts.seed, _SCENE), opts.texture_scale, P.DAY, P.NIGHT)
+    times = None
+    if opts.site is None:
+        scene = build_scene(_rng(opts.seed, _SCENE), opts.texture_scale, P.DAY, P.NIGHT)
+    else:
+        from .site import build_site_scene
+        scene = build_site_scene(opts.seed, opts.texture_scale, P.DAY, P.NIGHT, opts.site, workers)
     log.info("scene built (%.1f s)", time.perf_counter() - t0)
     renderer = Renderer(scene, P.DAY, P.NIGHT)
-    photos = photo_cameras(_rng(opts.seed, _PHOTOS), scene, opts.photos, opts.photo_sizes, opts.photo,
-                           lambda cam: landmark_fraction(renderer, cam))
+    if opts.site is None:
+        photos = photo_cameras(_rng(opts.seed, _PHOTOS), scene, opts.photos, opts.photo_sizes, opts.photo,
+                               lambda cam: landmark_fraction(renderer, cam))
+    else:
+        from .site import site_photo_cameras
+        photos, times = site_photo_cameras(_rng(opts.seed, _PHOTOS), scene, opts.photos, opts.photo_sizes,
+                                           opts.site, lambda cam: landmark_fraction(renderer, cam, 1 / 32))
+        log.info("placed %d photos (%.1f s)", len(photos), time.perf_counter() - t0)
     sequences = [_plan_sequence(root, opts, scene, j) for j in range(opts.sequences)]
     for d in ["images", "images_night"] + [f"sequences/{s.name}/{k}" for s in sequences
                                            for k in ("images", "images_night")]:
         (root / d).mkdir(parents=True)
     jobs = [("photo", i) for i in range(len(photos))]
     jobs += [("frame", j, i) for j in range(len(sequences)) for i in range(opts.frames)]
-    _JOBS = _Jobs(root, opts, renderer, photos, sequences)
+    _JOBS = _Jobs(root, opts, renderer, photos, sequences, times)
     rows = {j: [] for j in range(len(sequences))}
     cams = {j: [] for j in range(len(sequences))}
     t1 = time.perf_counter()
@@ -285,6 +301,8 @@ def _build(root: Path, opts: P.SynthOptions, workers: int) -> None:
         "options": opts.to_dict(), "day": asdict(P.DAY), "night": asdict(P.NIGHT),
         "unstable_rule": unstable_rule(opts.motion),
         "photos": {"count": len(photos), "names": [c.name for c in photos]},
+        **({} if times is None else {"photo_time_of_day": [opts.site.times_of_day[t].name for t in times],
+                                     "buildings": [asdict(b) for b in scene.buildings]}),
         "sequences": seq_info, **scene.describe(),
     }
     atomic_write_text(root / "scene.json", json.dumps(info, indent=1) + "\n")

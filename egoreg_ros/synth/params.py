@@ -92,6 +92,38 @@ class PhotoParams:
 
 
 @dataclass(frozen=True)
+class TimeOfDay:
+    """A daytime lighting of the site's photos: sun direction and colour, sky light, exposure."""
+    name: str
+    sun_towards: tuple
+    sun_bgr: tuple
+    sky_ambient_bgr: tuple
+    exposure_factor: float = 1.0
+
+
+@dataclass(frozen=True)
+class SiteParams:
+    """The landmark-size site (site.py): buildings around the square and its photo collection."""
+    facades: int = 6                          # buildings around the square (besides the palace)
+    arc_deg: tuple = (70.0, 290.0)            # azimuths (0 = towards the palace) they stand on
+    front_distance_m: float = 30.0            # square centre -> building front
+    width_m: tuple = (12.0, 22.0)
+    depth_m: tuple = (8.0, 14.0)
+    height_m: tuple = (8.0, 18.0)
+    photo_distance_m: tuple = (7.0, 34.0)     # photographer -> aimed facade point
+    photo_height_m: tuple = (1.4, 3.0)
+    view_cone_deg: float = 65.0               # standpoints within this angle of the facade normal
+    focal_range: tuple = (0.5, 1.6)           # fx / longer side
+    min_clearance_m: float = 2.5
+    min_building_fraction: float = 0.4
+    times_of_day: tuple = (
+        TimeOfDay("midday", (-0.80, -0.35, 0.48), (1.00, 1.12, 1.22), (0.36, 0.31, 0.27), 1.0),
+        TimeOfDay("morning", (0.85, -0.30, 0.25), (0.70, 0.95, 1.25), (0.30, 0.27, 0.25), 1.25),
+        TimeOfDay("evening", (-0.70, 0.55, 0.18), (0.45, 0.75, 1.20), (0.28, 0.24, 0.22), 1.45),
+    )
+
+
+@dataclass(frozen=True)
 class SynthOptions:
     """What to generate. ``preset`` picks defaults; explicit fields override them."""
     seed: int = 0
@@ -104,6 +136,7 @@ class SynthOptions:
     texture_scale: float = 1.0             # texel density multiplier (tests use less)
     motion: MotionParams = field(default_factory=MotionParams)
     photo: PhotoParams = field(default_factory=PhotoParams)
+    site: SiteParams | None = None         # the landmark-size site (preset "site"); None: one landmark
 
     def validate(self) -> "SynthOptions":
         if self.seed < 0:
@@ -118,10 +151,15 @@ class SynthOptions:
             raise ValueError("width must be in [64, 4096] and height in [48, 4096]")
         if not (0.1 <= self.texture_scale <= 2.0):
             raise ValueError("texture_scale must be in [0.1, 2]")
+        if self.site is not None and not (1 <= self.site.facades <= 40):
+            raise ValueError("facades must be in [1, 40]")
         return self
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        d = asdict(self)
+        if self.site is None:
+            del d["site"]          # the single-landmark presets' scene.json stays as it was
+        return d
 
 
 PRESETS = {
@@ -135,8 +173,12 @@ PRESETS = {
 }
 
 
-def make_options(preset: str = "default", **overrides) -> SynthOptions:
-    """Options of a preset with some fields overridden (None values are ignored)."""
+PRESETS["site"] = dict(photos=300, photo_sizes=((1024, 768), (1024, 683), (768, 1024)), site=SiteParams())
+
+
+def make_options(preset: str = "default", facades: int | None = None, **overrides) -> SynthOptions:
+    """Options of a preset with some fields overridden (None values are ignored).
+    ``facades``: buildings around the square (the site preset only)."""
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
     names = {f.name for f in fields(SynthOptions)}
@@ -145,4 +187,8 @@ def make_options(preset: str = "default", **overrides) -> SynthOptions:
         raise ValueError(f"unknown option(s): {', '.join(sorted(unknown))}")
     kw = dict(PRESETS[preset])
     kw.update({k: v for k, v in overrides.items() if v is not None})
+    if facades is not None:
+        if kw.get("site") is None:
+            raise ValueError("facades applies to the site preset (egoreg synth --photos N --facades M)")
+        kw["site"] = replace(kw["site"], facades=int(facades))
     return SynthOptions(**kw).validate()

@@ -140,8 +140,10 @@ class Renderer:
         return self.geometry(cam)[0]
 
     # ------------------------------------------------------------ shading
-    def render(self, cam: CameraPose) -> Render:
-        """Day and night radiance, depth and plane index of one (instantaneous) view."""
+    def render(self, cam: CameraPose, day_index: int | None = None) -> Render:
+        """Day and night radiance, depth and plane index of one (instantaneous) view.
+        ``day_index``: which of the planes' ``day_lightmaps`` (times of day, the site) lights
+        the day image; None: ``day_lightmap``."""
         H, W = int(cam.height), int(cam.width)
         depth, index, A, B = self.geometry(cam)
         M = ray_matrix(cam)
@@ -165,7 +167,7 @@ class Renderer:
             lpu, lpv = pl.lightmap_ppm
             lc, lr = a * np.float32(lpu) - np.float32(0.5), (np.float32(pl.height) - b) * np.float32(lpv) - np.float32(0.5)
             light[i0:i1] = sample(pl.lightmap, lc, lr)
-            sun[i0:i1] = sample(pl.day_lightmap, lc, lr)
+            sun[i0:i1] = sample(pl.day_lightmap if day_index is None else pl.day_lightmaps[day_index], lc, lr)
         day = np.empty((H * W, 3), np.float32)
         night = np.empty((H * W, 3), np.float32)
         sky = order[:bounds[1]]

@@ -59,6 +59,7 @@ class Plane:
     mips: list = field(default_factory=list)     # BGRA uint8 pyramid, level k = pyrDown^k
     lightmap: np.ndarray | None = None          # (hl, wl, 3) float32 night irradiance (BGR)
     day_lightmap: np.ndarray | None = None      # (hl, wl, 3) float32 day irradiance (sun + sky)
+    day_lightmaps: list = field(default_factory=list)  # the site: one day irradiance per time of day
     lightmap_ppm: tuple = (1.0, 1.0)            # light-map texels per metre along u, v
     normal: np.ndarray = field(init=False)      # u x v, outward
     corners: np.ndarray = field(init=False)     # (4, 3) world corners
@@ -190,7 +191,8 @@ class Scene:
                 "planes": [p.describe() for p in self.planes],
                 "lights": [li.describe() for li in self.lights],
                 "obstacles": [np.asarray(o).tolist() for o in self.obstacles],
-                "ground_extent": list(GROUND_EXTENT), "building_center": BUILDING_CENTER.tolist()}
+                "ground_extent": list(getattr(self, "extent", GROUND_EXTENT)),
+                "building_center": BUILDING_CENTER.tolist()}
 
 
 def wall_specs() -> list:
