@@ -3,7 +3,7 @@
 A map is a folder (format version 2)::
 
     MAP/
-      manifest.json            format name + version, build id, parameters, statistics,
+      manifest.json            format name + version, parameters, statistics,
                                alignment, sha256 and size of every other file
       reconstruction/          the COLMAP model (cameras/images/points3D ... .bin)
       cameras.csv              database images: intrinsics + pose (cameras.csv format,
@@ -29,11 +29,7 @@ the retrieval index, and a database image's arrays are read when it is first ret
 The writer builds the folder under a temporary name beside the target and renames it into
 place, so a failed build never leaves a half map, and an existing map is replaced only
 once the new one is complete. The reader checks the manifest's format and version and every
-file's size and checksum, and says what is wrong with an old, partial or damaged map. It
-opens every file once, when the map is loaded, and reads (or maps) each from that open
-file: a map replaced on disk while it is loaded (a new build renamed into place) can never
-have its new feature files joined to the old 3D points; the COLMAP model, read only on
-demand, is checked against the loaded manifest then.
+file's size and checksum, and says what is wrong with an old, partial or damaged map.
 """
 from __future__ import annotations
 
@@ -44,7 +40,6 @@ import logging
 import os
 import shutil
 import tempfile
-import uuid
 from collections import OrderedDict
 from pathlib import Path
 
@@ -132,7 +127,7 @@ class MapWriter:
         self.version = version
         self.out.parent.mkdir(parents=True, exist_ok=True)
         self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.building-", dir=self.out.parent))
-        self.manifest: dict = {"format": MAP_FORMAT, "version": version, "build_id": uuid.uuid4().hex}
+        self.manifest: dict = {"format": MAP_FORMAT, "version": version}
         self._committed = False
 
     def __enter__(self) -> "MapWriter":
@@ -243,20 +238,6 @@ def read_manifest(path) -> dict:
     return manifest
 
 
-def _check_file(path: Path, rel: str, meta: dict, f, checksums: bool) -> None:
-    size = os.fstat(f.fileno()).st_size
-    if size != meta.get("bytes"):
-        raise MapError(f"{path}: damaged map, {rel} has {size} bytes, manifest says {meta.get('bytes')}")
-    if checksums:
-        h = hashlib.sha256()
-        f.seek(0)
-        for chunk in iter(lambda: f.read(1 << 22), b""):
-            h.update(chunk)
-        f.seek(0)
-        if h.hexdigest() != meta.get("sha256"):
-            raise MapError(f"{path}: damaged map, checksum mismatch for {rel}")
-
-
 def verify_files(path, manifest: dict, checksums: bool = True) -> None:
     path = Path(path)
     files = manifest.get("files", {})
@@ -264,36 +245,17 @@ def verify_files(path, manifest: dict, checksums: bool = True) -> None:
         p = path / rel
         if not p.is_file():
             raise MapError(f"{path}: partial map, missing {rel}")
-        with open(p, "rb") as f:
-            _check_file(path, rel, meta, f, checksums)
+        if p.stat().st_size != meta.get("bytes"):
+            raise MapError(f"{path}: damaged map, {rel} has {p.stat().st_size} bytes, manifest says {meta.get('bytes')}")
+        if checksums and _sha256(p) != meta.get("sha256"):
+            raise MapError(f"{path}: damaged map, checksum mismatch for {rel}")
     for required in ("cameras.csv", "points3D.npz"):
         if required not in files:
             raise MapError(f"{path}: partial map, manifest lists no {required}")
 
 
-def _memmap_npy(f) -> np.ndarray:
-    """A read-only memory map of the .npy file open as ``f`` (the open file, not its path)."""
-    f.seek(0)
-    version = np.lib.format.read_magic(f)
-    if version == (1, 0):
-        shape, fortran, dtype = np.lib.format.read_array_header_1_0(f)
-    else:
-        shape, fortran, dtype = np.lib.format.read_array_header_2_0(f)
-    if dtype.hasobject:
-        raise ValueError("object arrays are not allowed in a map")
-    offset = f.tell()
-    if int(np.prod(shape)) == 0:
-        return np.zeros(shape, dtype)
-    return np.memmap(f, dtype=dtype, mode="r", offset=offset, shape=shape, order="F" if fortran else "C")
-
-
-def _fd_path(f, fallback: Path) -> Path:
-    p = Path(f"/proc/self/fd/{f.fileno()}")
-    return p if p.exists() else fallback
-
-
 class _Kind:
-    """The feature arrays of one kind (memory-mapped for version 2, in memory for version 1)."""
+    """The feature arrays of one kind (memory-mapped for version 2 when lazy, else in memory)."""
 
     def __init__(self, arrays: dict, extras: dict):
         self.arrays = arrays
@@ -310,50 +272,27 @@ class _Kind:
 class LocalizationMap:
     """A map loaded for registration: database images, their features, 3D points, retrieval.
 
-    ``cache_images``: database images (per feature kind) whose decoded arrays are kept, least
-    recently used dropped first; the rest stay on disk (memory-mapped) until retrieved."""
+    ``lazy`` (default): the per-image arrays of a version-2 map are memory-mapped when the map
+    is loaded (so a map renamed into place later is never mixed in: the maps hold the loaded
+    files) and an image's arrays are decoded when it is first retrieved; ``cache_images``
+    decoded images per feature kind are kept, least recently used dropped first.
+    ``lazy=False`` reads every array into memory at load (the same values)."""
 
-    def __init__(self, path, verify_checksums: bool = True, cache_images: int = DEFAULT_CACHE_IMAGES):
+    def __init__(self, path, verify_checksums: bool = True, cache_images: int = DEFAULT_CACHE_IMAGES,
+                 lazy: bool = True):
         self.path = Path(path)
         self.manifest = read_manifest(self.path)
+        verify_files(self.path, self.manifest, checksums=verify_checksums)
         self.version = int(self.manifest["version"])
-        self.build_id = self.manifest.get("build_id")
+        self.lazy = bool(lazy)
         self.cache_images = max(1, int(cache_images))
-        files = self.manifest.get("files", {})
-        for required in ("cameras.csv", "points3D.npz"):
-            if required not in files:
-                raise MapError(f"{self.path}: partial map, manifest lists no {required}")
-        self._files: dict = {}
         try:
-            for rel, meta in files.items():
-                p = self.path / rel
-                try:
-                    f = open(p, "rb")
-                except FileNotFoundError:
-                    raise MapError(f"{self.path}: partial map, missing {rel}") from None
-                except OSError as exc:
-                    raise MapError(f"{self.path}: cannot read {rel} ({exc.strerror or exc})") from None
-                self._files[rel] = f
-                if not rel.startswith("reconstruction/"):
-                    _check_file(self.path, rel, meta, f, verify_checksums)
-                else:
-                    _check_file(self.path, rel, meta, f, False)
-            self._verify_checksums = verify_checksums
-            self.cameras: dict[str, CameraPose] = read_cameras_csv(_fd_path(self._files["cameras.csv"],
-                                                                            self.path / "cameras.csv"))
-            with np.load(self._file("points3D.npz")) as z:
+            self.cameras: dict[str, CameraPose] = read_cameras_csv(self.path / "cameras.csv")
+            with np.load(self.path / "points3D.npz") as z:
                 ids, xyz = z["ids"].astype(np.int64), z["xyz"].astype(np.float64)
             self._kinds = {k: self._open_kind(k) for k in self.feature_kinds}
-        except MapError:
-            self.close()
-            raise
         except (OSError, ValueError, KeyError) as exc:
-            self.close()
             raise MapError(f"{self.path}: damaged map ({exc})") from None
-        # memory maps hold their own reference to the file; only the lazily read retrieval
-        # indexes keep their open file
-        for rel in [r for r in self._files if not r.startswith("retrieval/")]:
-            self._files.pop(rel).close()
         self.point_ids = ids
         self.points_xyz = xyz
         order = np.argsort(ids, kind="stable")
@@ -362,51 +301,35 @@ class LocalizationMap:
         self._db_cache: OrderedDict = OrderedDict()
         self.cache_misses = 0
 
-    def close(self) -> None:
-        for f in getattr(self, "_files", {}).values():
-            try:
-                f.close()
-            except OSError:
-                pass
-
-    def __del__(self):
-        self.close()
-
-    def _file(self, rel: str):
-        f = self._files.get(rel)
-        if f is None:
+    def _npy(self, rel: str, mmap: bool) -> np.ndarray:
+        if rel not in self.manifest.get("files", {}):
             raise MapError(f"{self.path}: partial map, manifest lists no {rel}")
-        f.seek(0)
-        return f
+        return np.load(self.path / rel, mmap_mode="r" if mmap else None, allow_pickle=False)
 
     def _open_kind(self, kind: str) -> _Kind:
+        files = self.manifest.get("files", {})
         if self.version == 1:
             rel = f"features/{kind}.npz"
-            if rel not in self._files:
+            if rel not in files:
                 raise MapError(f"{self.path}: partial map, manifest lists no {rel}")
-            with np.load(self._file(rel)) as z:
+            with np.load(self.path / rel) as z:
                 a = {k: z[k] for k in z.files}
             a["descriptors"] = a["descriptors"].astype(np.float32)
             extras = {}
-            if f"features/{kind}.extras.npz" in self._files:
-                with np.load(self._file(f"features/{kind}.extras.npz")) as z:
+            if f"features/{kind}.extras.npz" in files:
+                with np.load(self.path / f"features/{kind}.extras.npz") as z:
                     extras = {k: (z[k].astype(np.float32), None) for k in z.files}
             return _Kind(a, extras)
-        a = {}
-        for k in FEATURE_ARRAYS:
-            rel = f"features/{kind}/{k}.npy"
-            if rel not in self._files:
-                raise MapError(f"{self.path}: partial map, manifest lists no {rel}")
-            a[k] = _memmap_npy(self._file(rel)) if k not in ("names", "offsets", "image_sizes") else \
-                np.load(self._file(rel), allow_pickle=False)
+        a = {k: self._npy(f"features/{kind}/{k}.npy", self.lazy and k not in ("names", "offsets", "image_sizes"))
+             for k in FEATURE_ARRAYS}
         extras = {}
         prefix = f"features/{kind}/extra."
-        for rel in self._files:
+        for rel in files:
             if rel.startswith(prefix) and not rel.endswith(".scale.npy"):
                 name = rel[len(prefix):-len(".npy")]
                 scale_rel = f"{prefix}{name}.scale.npy"
-                scale = np.load(self._file(scale_rel), allow_pickle=False) if scale_rel in self._files else None
-                extras[name] = (_memmap_npy(self._file(rel)), scale)
+                scale = self._npy(scale_rel, False) if scale_rel in files else None
+                extras[name] = (self._npy(rel, self.lazy), scale)
         n = len(a["names"])
         if len(a["offsets"]) != n + 1 or int(a["offsets"][-1]) != len(a["keypoints"]):
             raise MapError(f"{self.path}: damaged map, {kind} offsets do not match its arrays")
@@ -470,22 +393,14 @@ class LocalizationMap:
         if kind not in self._retrieval:
             from ..retrieval.vocab_tree import index_from_arrays
             rel = f"retrieval/{kind}.npz"
-            if rel not in self._files:
+            if rel not in self.manifest.get("files", {}):
                 raise MapError(f"{self.path}: the map has no retrieval index for {kind} features")
-            with np.load(self._file(rel)) as z:
+            with np.load(self.path / rel) as z:
                 self._retrieval[kind] = index_from_arrays({k: z[k] for k in z.files})
         return self._retrieval[kind]
 
     def reconstruction(self):
-        """The COLMAP model, read from disk now: refused when the files on disk are no longer
-        those of the loaded map (replaced by another build meanwhile)."""
         import pycolmap
-        for rel, meta in self.manifest.get("files", {}).items():
-            if rel.startswith("reconstruction/"):
-                p = self.path / rel
-                if not p.is_file() or _sha256(p) != meta.get("sha256"):
-                    raise MapError(f"{self.path}: the map on disk changed since it was loaded ({rel} is not "
-                                   "the loaded build's); load it again")
         return pycolmap.Reconstruction(str(self.path / "reconstruction"))
 
     def summary(self) -> dict:
