@@ -118,3 +118,76 @@ def _register_one(localizer: Localizer, fr: Frame, intrinsics, frontend) -> tupl
                        f"failed: {res.reason}"), res
     est_cam = (res.camera or cam).with_pose(res.qvec, res.tvec)
     return PoseRow(fr.name, est_cam, True, res.num_inliers, res.time_s, res.covariance, res.num_matches, "ok"), res
+
+
+# ---------------------------------------------------------------- many recordings
+def recording_name(path) -> str:
+    """The output name of a recording: its folder's name, or a file's stem (x.mcap -> x)."""
+    from pathlib import Path
+    p = Path(path)
+    return p.name if p.is_dir() else p.stem
+
+
+def find_recordings(paths: list) -> list:
+    """The rosbag2 recordings given: each path is a recording (a folder with metadata.yaml, or
+    an .mcap / .db3 file) or a folder of recordings (its sub-folders with metadata.yaml and
+    its .mcap files, sorted by name)."""
+    from pathlib import Path
+
+    from .io.files import InputError
+    out = []
+    for p in map(Path, paths):
+        if p.is_file() or (p / "metadata.yaml").is_file():
+            out.append(p)
+        elif p.is_dir():
+            found = sorted([q for q in p.iterdir() if q.is_dir() and (q / "metadata.yaml").is_file()]
+                           + [q for q in p.iterdir() if q.is_file() and q.suffix in (".mcap", ".db3")])
+            if not found:
+                raise InputError(f"{p}: neither a rosbag2 recording nor a folder of recordings")
+            out.extend(found)
+        else:
+            raise InputError(f"recording not found: {p}")
+    names = [recording_name(p) for p in out]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise InputError(f"recordings with the same name would write the same poses file: {', '.join(dup)}")
+    return out
+
+
+def register_recording_task(cfg, bag: str, topic: str | None, cameras: dict | None) -> list[PoseRow]:
+    """One recording registered as a sequence with a Localizer of its own (a Ray task or an
+    in-process call; the same rows as ``egoreg register --bag``)."""
+    from .io.sources import bag_frames
+    localizer = Localizer(cfg)
+    return register_frames(localizer, bag_frames(bag, topic), intrinsics_lookup(cameras), sequence=True)
+
+
+def register_recordings(cfg, bags: list, out_dir, executor, topic: str | None = None,
+                        cameras: dict | None = None, overwrite: bool = False) -> dict:
+    """Register many recordings as tasks on ``executor`` (egoreg_ros.parallel); each one's
+    poses go to ``out_dir/<name>.csv`` as soon as it is done (written whole, renamed into
+    place). Returns name -> (registered, frames)."""
+    import os
+    from pathlib import Path
+
+    from .io.files import InputError
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    targets = [out_dir / f"{recording_name(b)}.csv" for b in bags]
+    if not overwrite:
+        exists = [str(t) for t in targets if t.exists()]
+        if exists:
+            raise InputError(f"{', '.join(exists)} exist(s) (use --overwrite to replace)")
+    log.info("registering %d recordings (%s)", len(bags), executor.describe())
+    summary = {}
+    jobs = [(cfg, str(b), topic, cameras) for b in bags]
+    for k, rows in executor.map_unordered(register_recording_task, jobs):
+        tmp = targets[k].with_name(f".{targets[k].name}.tmp")
+        with PoseLogWriter(tmp, overwrite=True) as w:
+            for r in rows:
+                w.write(r)
+        os.replace(tmp, targets[k])
+        n = sum(r.registered for r in rows)
+        summary[recording_name(bags[k])] = (n, len(rows))
+        log.info("%s: registered %d/%d frames -> %s", recording_name(bags[k]), n, len(rows), targets[k])
+    return summary

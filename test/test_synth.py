@@ -551,3 +551,21 @@ def test_a_dying_render_worker_does_not_hang_the_generator(monkeypatch, caplog):
     with caplog.at_level("WARNING"):
         assert list(dataset._run_all(jobs, workers=2)) == [0, 10, 20, 30, 40, 50]
     assert "died" in caplog.text
+
+
+def test_site_is_deterministic_for_a_seed_and_has_its_buildings_and_times_of_day(tmp_path):
+    """``egoreg synth --photos N --facades M``: the same files whatever the worker count;
+    M buildings besides the palace, each photo sees a facade and has one of the times of day."""
+    site = dict(photos=6, frames=2, sequences=1, width=96, height=72, texture_scale=0.25,
+                photo_sizes=((160, 120), (120, 160)))
+    a = generate(tmp_path / "a", seed=4, preset="site", workers=2, facades=3, **site)
+    b = generate(tmp_path / "b", seed=4, preset="site", workers=1, facades=3, **site)
+    assert tree_digest(a) == tree_digest(b)
+    info = json.loads((a / "scene.json").read_text())
+    assert len(info["buildings"]) == 3
+    assert {p["name"] for p in info["planes"]} >= {f"bldg{k}_front" for k in range(3)} | {"front", "ground"}
+    assert len(info["photo_time_of_day"]) == 6 and set(info["photo_time_of_day"]) <= {"midday", "morning", "evening"}
+    cams = read_cameras_csv(a / "cameras.csv")
+    assert len(cams) == 6 and {(c.width, c.height) for c in cams.values()} <= {(160, 120), (120, 160)}
+    with pytest.raises(ValueError, match="facades"):
+        generate(tmp_path / "c", seed=4, preset="small", facades=3)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import importlib
 
-_BENCHMARKS = ["register", "match", "pruning", "replay", "speed", "synth"]
+_BENCHMARKS = ["register", "match", "pruning", "replay", "speed", "synth", "scale"]
 
 
 def register(sub) -> None:

@@ -18,7 +18,10 @@ def register(sub) -> None:
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--images", help="folder of query images (sorted by name)")
     src.add_argument("--video", help="video file (frames in order; a sequence)")
-    src.add_argument("--bag", help="rosbag2 recording (mcap or sqlite3; a sequence)")
+    src.add_argument("--bag", action="append", metavar="BAG",
+                     help="rosbag2 recording (mcap or sqlite3; a sequence); repeat it, or give a folder of "
+                          "recordings, to register many at once with --out-dir (as parallel tasks, on Ray "
+                          "when it is installed)")
     p.add_argument("--list", dest="names_file", help="with --images: text file of image names to register")
     p.add_argument("--topic", help="with --bag: image topic (default: /camera/image_raw or the only image topic)")
     p.add_argument("--cameras", help="cameras.csv with the query intrinsics, by frame name (a file with a "
@@ -28,9 +31,13 @@ def register(sub) -> None:
                    help="with --images: the images are consecutive video frames (pruning + KLT window); "
                         "implied for --video, --bag and by --method sp_temp")
     p.add_argument("--config", help="parameters YAML (config/localizer.yaml format); flags override it")
-    p.add_argument("--out", required=True, help="output poses.csv")
+    p.add_argument("--out", help="output poses.csv (one source)")
+    p.add_argument("--out-dir", metavar="DIR",
+                   help="with several --bag (or a folder of recordings): one DIR/<recording>.csv each")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     LocalizerConfig.add_arguments(p)
+    from ..parallel import add_arguments
+    add_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -50,6 +57,20 @@ def run(args) -> int:
     if args.names_file and not args.images:
         raise CliError("--list goes with --images")
     cameras = read_cameras_csv(args.cameras) if args.cameras else None
+    if args.bag:
+        from ..registration import find_recordings
+        bags = find_recordings(args.bag)
+        if args.out_dir:
+            if args.out:
+                raise CliError("--out and --out-dir exclude each other")
+            return _run_many(args, cfg, bags, cameras)
+        if len(bags) > 1:
+            raise CliError(f"{len(bags)} recordings: give --out-dir DIR (one poses file each)")
+        args.bag = str(bags[0])
+    if args.out_dir:
+        raise CliError("--out-dir goes with --bag (several recordings)")
+    if not args.out:
+        raise CliError("give --out FILE (poses.csv)")
     if args.images:
         names = list_images(args.images, args.names_file)
         if cameras is not None and len(cameras) > 1:
@@ -75,4 +96,22 @@ def run(args) -> int:
             raise CliError(str(exc)) from None
     n = sum(r.registered for r in rows)
     print(f"registered {n}/{len(rows)} frames -> {args.out}")
+    return 0
+
+
+def _run_many(args, cfg, bags, cameras) -> int:
+    from ..parallel import executor_from_args
+    from ..registration import register_recordings
+    try:
+        executor = executor_from_args(args)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    try:
+        summary = register_recordings(cfg, bags, args.out_dir, executor, topic=args.topic, cameras=cameras,
+                                      overwrite=args.overwrite)
+    finally:
+        executor.close()
+    for name, (n, total) in summary.items():
+        print(f"{name}: registered {n}/{total} frames")
+    print(f"{len(summary)} recordings -> {args.out_dir}")
     return 0

@@ -100,6 +100,7 @@ class BuildContext:
     executor: object
     timings: dict = field(default_factory=dict)
     counters: dict = field(default_factory=dict)
+    cpu_write_start: float = 0.0
 
     def count(self, stage: str, what: str, n: int = 1) -> None:
         c = self.counters.setdefault(stage, {})
@@ -224,6 +225,8 @@ def extract(ctx: BuildContext) -> dict:
     from .tasks import extract_task
     t0 = time.perf_counter()
     conf = _extract_conf(ctx)
+    ctx.count("extract", "reused", 0)
+    ctx.count("extract", "computed", 0)
     feats: dict = {}
     todo = []
     for i, n in enumerate(ctx.names):
@@ -398,6 +401,8 @@ def match(ctx: BuildContext, feats: dict) -> tuple[Path, dict]:
             "seed": ctx.opts.seed}
     results: dict = {}
     todo = []
+    ctx.count("match", "pairs_reused", 0)
+    ctx.count("match", "pairs_computed", 0)
     for c, chunk in enumerate(chunks):
         p = ctx.work / "matches" / f"{c:06d}.npz"
         if p.is_file():
@@ -490,6 +495,8 @@ def reconstruct(ctx: BuildContext, db_path: Path, feats: dict):
     t0 = time.perf_counter()
     sfm = ctx.work / "sfm"
     rec, attempt = None, None
+    ctx.count("reconstruct", "models_reused", 0)
+    ctx.count("reconstruct", "models_computed", 0)
     if (sfm / "model" / "images.bin").is_file() and (sfm / "attempt.txt").is_file():
         rec = pycolmap.Reconstruction(str(sfm / "model"))
         attempt = (sfm / "attempt.txt").read_text().strip()
@@ -544,6 +551,8 @@ def _xfeat_points(ctx: BuildContext, rec, names: list, feats: dict) -> dict:
     folder.mkdir(parents=True, exist_ok=True)
     matches: dict = {}
     todo = []
+    ctx.count("xfeat_match", "pairs_reused", 0)
+    ctx.count("xfeat_match", "pairs_computed", 0)
     for c, chunk in enumerate(chunks):
         p = folder / f"{c:06d}.npz"
         if p.is_file():
@@ -664,6 +673,7 @@ def write(ctx: BuildContext, out, overwrite: bool, rec, attempt: str, xf: dict |
                      vocab.num_words, time.perf_counter() - t1)
             del descs, index
         ctx.timings["write_s"] = time.perf_counter() - t0
+        ctx.timings["write_cpu_s"] = time.process_time() - ctx.cpu_write_start
         ctx.timings["total_s"] = time.perf_counter() - t_start
         stats = {
             "input_images": len(ctx.names), "registered_images": len(reg),
@@ -718,13 +728,21 @@ def build_map(images_dir, out, names_file=None, cameras_csv=None, align_csv=None
     _open_work(ctx)
     log.info("building a map from %d images in %s (%s; work folder %s)", len(names), images_dir,
              ctx.executor.describe(), work)
+    # CPU seconds of this process per stage beside the wall times: on a shared machine the
+    # wall time depends on the load, the CPU time much less (in-process tasks only; Ray
+    # workers' CPU is not in it)
+    c0 = time.process_time()
     feats = extract(ctx)
+    ctx.timings["extract_cpu_s"], c0 = time.process_time() - c0, time.process_time()
     _stopped(ctx, "extract")
     db_path, _ = match(ctx, feats)
+    ctx.timings["match_cpu_s"], c0 = time.process_time() - c0, time.process_time()
     _stopped(ctx, "match")
     rec, attempt, xf = reconstruct(ctx, db_path, feats)
+    ctx.timings["reconstruct_cpu_s"], c0 = time.process_time() - c0, time.process_time()
     _stopped(ctx, "reconstruct")
     alignment = align(ctx, rec, xf)
+    ctx.cpu_write_start = time.process_time()
     path = write(ctx, out, overwrite, rec, attempt, xf, feats, alignment, t_start)
     if not opts.keep_work:
         shutil.rmtree(work, ignore_errors=True)

@@ -1,0 +1,148 @@
+"""Landmark-size maps: lazy (memory-mapped, LRU-bounded) loading returns what eager loading
+does; an interrupted build resumed with ``--resume`` recomputes nothing it had finished
+(counted) and gives the map of an uninterrupted build; batch registration of two bags gives
+the rows of two single runs; the site scene built serially and through local Ray registers
+the same images (skipped when Ray, an optional extra, is not installed)."""
+import csv
+import shutil
+
+import numpy as np
+import pytest
+
+from egoreg_ros.cli import main
+from egoreg_ros.io.cameras import read_cameras_csv
+from egoreg_ros.map.build import BuildInterrupted, MapBuildOptions, build_map
+from egoreg_ros.map.format import LocalizationMap
+
+
+def test_lazy_loading_returns_the_eager_arrays(synthetic_xfeat_map):
+    eager = LocalizationMap(synthetic_xfeat_map, lazy=False)
+    lazy = LocalizationMap(synthetic_xfeat_map, lazy=True, cache_images=2)
+    assert lazy.version == 2 and lazy.feature_kinds == eager.feature_kinds
+    assert isinstance(lazy._kind("sift").arrays["descriptors"], np.memmap)
+    assert not isinstance(eager._kind("sift").arrays["descriptors"], np.memmap)
+    names = eager.db_names
+    assert len(names) > 2
+    for rounds in range(2):           # the second round reads evicted images again
+        for kind in eager.feature_kinds:
+            for n in names:
+                a, b = eager.db_image(n, kind), lazy.db_image(n, kind)
+                assert a.name == b.name == n
+                for fld in ("keypoints", "scales", "orientations", "descriptors", "scores"):
+                    np.testing.assert_array_equal(getattr(a.features, fld), getattr(b.features, fld))
+                assert a.features.image_size == b.features.image_size
+                np.testing.assert_array_equal(a.point3D_ids, b.point3D_ids)
+                assert sorted(a.extras) == sorted(b.extras)
+                for k in a.extras:
+                    np.testing.assert_array_equal(a.extras[k], b.extras[k])
+                assert len(lazy._db_cache) <= 2
+    # every image of every kind decoded twice: the LRU of 2 images kept none across rounds
+    assert lazy.cache_misses == 2 * len(names) * len(eager.feature_kinds)
+    np.testing.assert_array_equal(lazy.points_xyz, eager.points_xyz)
+
+
+def test_resume_recomputes_nothing_finished(synthetic_scene, synthetic_map, tmp_path):
+    cams = synthetic_scene / "cameras.csv"
+    out, work = tmp_path / "m", tmp_path / "m.work"
+    n = len(read_cameras_csv(cams))
+    with pytest.raises(BuildInterrupted):
+        build_map(synthetic_scene / "images", out, cameras_csv=cams, align_csv=cams,
+                  options=MapBuildOptions(stop_after="extract"))
+    assert not out.exists() and len(list((work / "features").glob("*.npz"))) == n
+    # an interruption during extraction: three images' features were never written
+    for p in sorted((work / "features").glob("*.npz"))[:3]:
+        p.unlink()
+    with pytest.raises(BuildInterrupted):
+        build_map(synthetic_scene / "images", out, cameras_csv=cams, align_csv=cams,
+                  options=MapBuildOptions(resume=True, stop_after="match"))
+    # without --resume an unfinished work folder is refused, not overwritten
+    from egoreg_ros.io.files import InputError
+    with pytest.raises(InputError, match="--resume"):
+        build_map(synthetic_scene / "images", out, cameras_csv=cams, align_csv=cams, options=MapBuildOptions())
+    # an interruption during matching: the last chunk of pairs was never written
+    chunks = sorted((work / "matches").glob("*.npz"))
+    chunks[-1].unlink()
+    pairs = len((work / "pairs.txt").read_text().splitlines())
+    build_map(synthetic_scene / "images", out, cameras_csv=cams, align_csv=cams,
+              options=MapBuildOptions(resume=True, keep_work=True))
+    m = LocalizationMap(out)
+    w = m.manifest["stats"]["work"]
+    assert w["extract"] == {"reused": n, "computed": 0}
+    last = pairs - (len(chunks) - 1) * MapBuildOptions().pair_chunk
+    assert w["match"] == {"pairs_reused": pairs - last, "pairs_computed": last}
+    # the resumed build is the uninterrupted one: same registered images and 3D points
+    ref = LocalizationMap(synthetic_map)
+    assert sorted(m.cameras) == sorted(ref.cameras)
+    assert len(m.point_ids) == len(ref.point_ids)
+    for name in ref.cameras:
+        assert np.linalg.norm(m.cameras[name].center - ref.cameras[name].center) < 1e-3
+    # resuming a finished-but-kept work folder recomputes nothing at all
+    shutil.rmtree(out)
+    build_map(synthetic_scene / "images", out, cameras_csv=cams, align_csv=cams,
+              options=MapBuildOptions(resume=True))
+    w = LocalizationMap(out).manifest["stats"]["work"]
+    assert w["extract"] == {"reused": n, "computed": 0}
+    assert w["match"] == {"pairs_reused": pairs, "pairs_computed": 0}
+    assert w["reconstruct"] == {"models_reused": 1, "models_computed": 0} and not work.exists()
+
+
+def _rows(path):
+    with open(path) as f:
+        return [{k: v for k, v in r.items() if k != "time_s"} for r in csv.DictReader(f)]
+
+
+def test_batch_registration_of_two_bags_equals_two_single_runs(synthetic_scene, synthetic_map, tmp_path):
+    from egoreg_ros.io.bag import frames_from_folder, write_bag
+    bags = []
+    for seq in ("walk_a", "walk_b"):
+        d = synthetic_scene / "sequences" / seq
+        names = sorted(p.name for p in (d / "images").iterdir())[:20]
+        write_bag(tmp_path / "bags" / seq, frames_from_folder(d / "images", names),
+                  cameras=read_cameras_csv(d / "cameras.csv"), rate_hz=30.0)
+        bags.append(tmp_path / "bags" / seq)
+    common = ["--map", str(synthetic_map), "--method", "sift"]
+    for b in bags:
+        assert main(["-q", "register", "--bag", str(b), "--out", str(tmp_path / f"single_{b.name}.csv"),
+                     *common]) == 0
+    assert main(["-q", "register", "--bag", str(bags[0]), "--bag", str(bags[1]), "--out-dir",
+                 str(tmp_path / "batch"), "--no-ray", *common]) == 0
+    # a folder of recordings is the same batch
+    assert main(["-q", "register", "--bag", str(tmp_path / "bags"), "--out-dir", str(tmp_path / "folder"),
+                 "--no-ray", *common]) == 0
+    for b in bags:
+        single = _rows(tmp_path / f"single_{b.name}.csv")
+        assert len(single) == 20 and sum(r["status"] == "ok" for r in single) >= 5
+        assert _rows(tmp_path / "batch" / f"{b.name}.csv") == single
+        assert _rows(tmp_path / "folder" / f"{b.name}.csv") == single
+    # several recordings need --out-dir
+    assert main(["-q", "register", "--bag", str(bags[0]), "--bag", str(bags[1]), "--out",
+                 str(tmp_path / "x.csv"), *common]) == 2
+
+
+@pytest.fixture(scope="module")
+def site30(tmp_path_factory):
+    from egoreg_ros.synth import generate
+    return generate(tmp_path_factory.mktemp("site") / "s", seed=3, preset="site", photos=30, workers=1,
+                    photo_sizes=((480, 360), (480, 320), (360, 480)), frames=2, sequences=1,
+                    width=160, height=120, texture_scale=0.5)
+
+
+def test_site_built_serially_and_on_local_ray_registers_the_same_images(site30, tmp_path):
+    pytest.importorskip("ray")
+    from egoreg_ros.parallel import LocalExecutor, RayExecutor
+    cams = site30 / "cameras.csv"
+    opts = dict(matching="retrieval", retrieval_pairs=8, num_threads=1)
+    serial = build_map(site30 / "images", tmp_path / "serial", cameras_csv=cams, align_csv=cams,
+                       options=MapBuildOptions(**opts), executor=LocalExecutor())
+    ray_ex = RayExecutor(workers=2)
+    try:
+        on_ray = build_map(site30 / "images", tmp_path / "ray", cameras_csv=cams, align_csv=cams,
+                           options=MapBuildOptions(**opts), executor=ray_ex)
+    finally:
+        ray_ex.close()
+    a, b = LocalizationMap(serial), LocalizationMap(on_ray)
+    assert "Ray" in b.manifest["stats"]["executor"]
+    assert len(a.cameras) >= 0.8 * 30
+    assert sorted(a.cameras) == sorted(b.cameras)
+    assert a.manifest["stats"]["verified_pairs"] == b.manifest["stats"]["verified_pairs"]
+    np.testing.assert_allclose(a.points_xyz, b.points_xyz, atol=1e-3)
