@@ -4,7 +4,7 @@ Per size N (``--photos 100,300,1000``), in ``--work DIR``:
 1. the site scene ``egoreg synth --photos N`` (reused when ``DIR/site<N>`` exists; its query
    sequences walk_a and walk_b are the same walks at every N);
 2. ``egoreg map build --features sift,xfeat`` with the ground-truth intrinsics, aligned
-   (retrieval pairs above 100 images), in a child process: time by stage (the manifest's),
+   (retrieval pairs: 20 neighbours per image), in a child process: time by stage (the manifest's),
    peak RSS of that process (``wait4``; Ray workers, when used, are not included), disk size;
 3. loading: a fresh process opens the map as the node and ``egoreg register`` do
    (``LocalizationMap`` + both retrieval indexes): wall time and peak RSS;
@@ -152,7 +152,7 @@ def _ray_speedup(scene: Path, work: Path, features: str) -> dict:
         d = work / f"ray{w}"
         cmd = _egoreg("map", "build", "--images", scene / "images", "--cameras", scene / "cameras.csv",
                       "--features", features, "--out", d / "map", "--work-dir", d / "work", "--workers", w,
-                      "--stop-after", "match", "--keep-work")
+                      "--matching", "retrieval", "--stop-after", "match", "--keep-work")
         if (d / "work").exists():
             import shutil
             shutil.rmtree(d / "work")
@@ -199,7 +199,7 @@ def run(args) -> int:
             r["build_wall_s"], r["build_rss_mb"] = _child(_egoreg(
                 "map", "build", "--images", scene / "images", "--cameras", scene / "cameras.csv",
                 "--align", scene / "cameras.csv", "--features", args.features, "--out", map_dir,
-                "--seed", args.seed, "--no-ray"))
+                "--matching", "retrieval", "--seed", args.seed, "--no-ray"))
         man = json.loads((map_dir / "manifest.json").read_text())
         st = man["stats"]
         r.update({"stage_s": st["timings"], "registered_images": st["registered_images"],

@@ -177,18 +177,38 @@ def _open_work(ctx: BuildContext) -> None:
         if state.get("names") != ctx.names:
             raise InputError(f"{ctx.work} was made from other images ({len(state.get('names', []))} names); "
                              "remove it or build without --resume")
-        for stage in ("extract", "match", "reconstruct"):
+        stages = ("extract", "match", "reconstruct")
+        for k, stage in enumerate(stages):
             old = state.get("fingerprints", {}).get(stage)
             if old != fp[stage]:
-                changed = sorted(k for k in set(old or {}) | set(fp[stage]) if (old or {}).get(k) != fp[stage].get(k))
-                raise InputError(f"{ctx.work} was made with other {stage} inputs (changed: {', '.join(changed)}); "
-                                 "remove it or build without --resume")
+                changed = sorted(x for x in set(old or {}) | set(fp[stage]) if (old or {}).get(x) != fp[stage].get(x))
+                if stage == "extract" and "images" in changed:
+                    raise InputError(f"{ctx.work} was made from other image files (changed sizes or times); "
+                                     "remove it or build without --resume")
+                # other options of this stage: its work and every later stage's is dropped, the
+                # earlier stages' kept (e.g. new pair selection over the finished features)
+                log.warning("resume: %s options changed (%s): recomputing %s", stage, ", ".join(changed),
+                            " and ".join(stages[k:]))
+                _drop_work(ctx.work, stages[k:])
+                _atomic_json(state_path, {"names": ctx.names, "fingerprints": fp})
+                break
         log.info("resuming the build in %s", ctx.work)
     else:
         ctx.work.mkdir(parents=True, exist_ok=True)
         _atomic_json(state_path, {"names": ctx.names, "fingerprints": fp})
     for d in ("features", "matches", "xfeat_matches"):
         (ctx.work / d).mkdir(exist_ok=True)
+
+
+_STAGE_WORK = {"extract": ["features"], "match": ["pairs.txt", "matches", "database.db"],
+               "reconstruct": ["sfm", "xfeat_matches"]}
+
+
+def _drop_work(work: Path, stages) -> None:
+    for stage in stages:
+        for rel in _STAGE_WORK[stage]:
+            for p in work.glob(rel + "*"):
+                shutil.rmtree(p) if p.is_dir() else p.unlink()
 
 
 def _stopped(ctx: BuildContext, stage: str) -> None:

@@ -69,7 +69,7 @@ def sift_matches(d1: np.ndarray, d2: np.ndarray, max_ratio: float = 0.8, max_dis
     rows = np.arange(len(d1))
     nn = np.argmax(sim, axis=1)
     s1 = sim[rows, nn].copy()
-    back = np.argmax(d2 @ d1.T, axis=1) if cross_check else None
+    back = np.argmax(sim, axis=0) if cross_check else None   # d2's nearest in d1 (same matrix)
     sim[rows, nn] = -np.inf
     s2 = sim.max(axis=1)
     a1 = np.arccos(np.clip(s1, -1.0, 1.0))

@@ -5,7 +5,9 @@ mip-mapped textures by day and under fixed floodlights by night (render.py), see
 daytime photo collection for mapping and by egocentric 30 Hz sequences with head bob,
 jitter and fast head turns with motion blur (trajectory.py), written with exact ground
 truth and per-frame stability labels (dataset.py; the layout and the label rule are in
-its docstring). All tunable numbers live in params.py. ROS-free.
+its docstring). The "site" preset (``egoreg synth --photos N [--facades M]``, site.py) puts
+M more buildings around a square in front of the landmark, photographed at several times
+of day, for landmark-size maps. All tunable numbers live in params.py. ROS-free.
 """
 from .dataset import generate, sequence_name, unstable_rule
 from .params import PRESETS, SynthOptions, make_options
