@@ -146,3 +146,26 @@ def test_site_built_serially_and_on_local_ray_registers_the_same_images(site30, 
     assert sorted(a.cameras) == sorted(b.cameras)
     assert a.manifest["stats"]["verified_pairs"] == b.manifest["stats"]["verified_pairs"]
     np.testing.assert_allclose(a.points_xyz, b.points_xyz, atol=1e-3)
+
+
+def test_replicated_map_of_the_scale_benchmark(synthetic_xfeat_map, tmp_path):
+    """``egoreg bench scale --replicate F`` measures loading on F copies of a map: each copy's
+    arrays are the original's, and retrieval scores the copies equally."""
+    from egoreg_ros.benchmarks.scale import replicate_map
+    src = LocalizationMap(synthetic_xfeat_map)
+    rep = LocalizationMap(replicate_map(synthetic_xfeat_map, tmp_path / "rep", 3))
+    n = len(src.db_names)
+    assert len(rep.db_names) == 3 * n and len(rep.point_ids) == 3 * len(src.point_ids)
+    name = src.db_names[1]
+    for kind in src.feature_kinds:
+        a = src.db_image(name, kind)
+        for k in range(3):
+            b = rep.db_image(f"r{k}_{name}", kind)
+            np.testing.assert_array_equal(a.features.descriptors, b.features.descriptors)
+            np.testing.assert_array_equal(src.xyz(a.point3D_ids[a.point3D_ids >= 0]),
+                                          rep.xyz(b.point3D_ids[b.point3D_ids >= 0]))
+            for e in a.extras:
+                np.testing.assert_array_equal(a.extras[e], b.extras[e])
+    top, scores = rep.retrieval("sift").query(src.db_image(name, "sift").features.descriptors, 3)
+    assert sorted(rep.db_names[i] for i in top) == [f"r{k}_{name}" for k in range(3)]
+    np.testing.assert_allclose(scores, scores[0], rtol=1e-5)

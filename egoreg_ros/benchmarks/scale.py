@@ -15,6 +15,12 @@ Per size N (``--photos 100,300,1000``), in ``--work DIR``:
    ground-truth best database image (most map points of that image projecting into the
    query's ground-truth view, occlusion ignored) is among the K retrieved.
 
+``--replicate F``: the largest built map's images repeated F times (renamed, their 3D points
+copied with new ids, the retrieval index's rows repeated) make a map of F x N images with
+the per-image array sizes of a built one: not a reconstruction, a measure of what loading
+and per-query cost do at that size (load time and RSS; registration time, the retrieved
+set staying at top-K). Labelled "replicated" in the output.
+
 ``--ray-speedup``: at the smallest size, extraction and matching are also run on a local Ray
 instance of 1 and of 2 workers (build stopped after matching) and the speed-ups reported.
 Figures go to docs/BENCHMARKS.md with this command.
@@ -28,6 +34,7 @@ import os
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -45,6 +52,8 @@ def register(bsub) -> None:
     p.add_argument("--query-step", type=int, default=6, help="register every k-th sequence frame (default 6)")
     p.add_argument("--features", default="sift,xfeat", help="map features (default sift,xfeat)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--replicate", type=int, default=0, metavar="F",
+                   help="also measure loading and registration on the largest map repeated F times")
     p.add_argument("--ray-speedup", action="store_true",
                    help="also time extraction and matching on local Ray with 1 and 2 workers (smallest size)")
     p.add_argument("--json", help="write the results here")
@@ -77,6 +86,59 @@ def load_probe(map_dir: str) -> None:
     t = time.perf_counter() - t0
     print(json.dumps({"load_s": t, "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
                       "db_images": len(m.cameras)}))
+
+
+def replicate_map(src, out, factor: int) -> Path:
+    """A map of ``factor`` copies of every database image of ``src`` (see the module doc)."""
+    import shutil
+
+    import scipy.sparse as sp
+
+    from ..map.format import LocalizationMap, MapWriter
+    from ..retrieval.vocab_tree import index_from_arrays, index_to_arrays
+    m = LocalizationMap(src, lazy=False)
+    ids = m.point_ids
+    step = int(ids.max(initial=0)) + 1
+    names = m.db_names
+    cams = []
+    for k in range(factor):
+        cams.extend(replace(m.cameras[n], name=f"r{k}_{n}") for n in names)
+    out = Path(out)
+    if out.exists():
+        shutil.rmtree(out)
+    with MapWriter(out) as w:
+        shutil.copytree(Path(src) / "reconstruction", w.path("reconstruction"))
+        w.write_cameras(cams)
+        with np.load(Path(src) / "points3D.npz") as z:
+            tl = z["track_length"]
+        w.save_npz("points3D.npz", {"ids": np.concatenate([ids + k * step for k in range(factor)]),
+                                    "xyz": np.tile(m.points_xyz, (factor, 1)), "track_length": np.tile(tl, factor)})
+        for kind in m.feature_kinds:
+            K = m._kind(kind)
+            a = K.arrays
+            n_kp = int(K.offsets[-1])
+            for key in ("keypoints", "scales", "orientations", "descriptors", "scores"):
+                arr = np.asarray(a[key])
+                w.save_npy(f"features/{kind}/{key}.npy", np.concatenate([arr] * factor))
+            pid = np.asarray(a["point3D_ids"])
+            w.save_npy(f"features/{kind}/point3D_ids.npy",
+                       np.concatenate([np.where(pid >= 0, pid + k * step, -1) for k in range(factor)]))
+            w.save_npy(f"features/{kind}/names.npy", np.asarray([f"r{k}_{n}" for k in range(factor) for n in K.names]))
+            w.save_npy(f"features/{kind}/offsets.npy", np.concatenate(
+                [[0]] + [K.offsets[1:] + k * n_kp for k in range(factor)]).astype(np.int64))
+            w.save_npy(f"features/{kind}/image_sizes.npy", np.tile(K.image_sizes, (factor, 1)))
+            for rel in (Path(src) / "features" / kind).glob("extra.*.npy"):
+                w.save_npy(f"features/{kind}/{rel.name}", np.concatenate([np.load(rel)] * factor))
+            with np.load(Path(src) / "retrieval" / f"{kind}.npz") as z:
+                arrays = {k: z[k] for k in z.files}
+            idx = index_from_arrays(arrays)
+            idx.db_vectors = sp.vstack([idx.db_vectors] * factor).tocsr()
+            w.save_npz(f"retrieval/{kind}.npz", index_to_arrays(idx))
+        man = dict(m.manifest)
+        stats = dict(man.get("stats", {}), replicated_from=str(src), replication_factor=factor)
+        w.commit(features=m.feature_kinds, parameters=man.get("parameters"), stats=stats,
+                 alignment=man.get("alignment"), retrieval=man.get("retrieval"), frame=man.get("frame"))
+    return out
 
 
 def _disk_mb(d: Path) -> float:
@@ -220,6 +282,27 @@ def run(args) -> int:
                 log.info("N=%d %s %s: %s (%.0f s)", n, method, cond, q, time.perf_counter() - t0)
         results[n] = r
         _print(r)
+        if args.json:
+            Path(args.json).write_text(json.dumps(results, indent=1, default=str))
+    if args.replicate > 1:
+        n = max(sizes)
+        rep = work / f"map{n}x{args.replicate}"
+        if not (rep / "manifest.json").is_file():
+            replicate_map(work / f"map{n}", rep, args.replicate)
+        r = {"photos": f"{n} x {args.replicate} (replicated)", "disk_mb": _disk_mb(rep)}
+        p = subprocess.run([sys.executable, "-c", f"from egoreg_ros.benchmarks.scale import load_probe; "
+                                                  f"load_probe({str(rep)!r})"], capture_output=True, text=True)
+        if p.returncode != 0:
+            raise RuntimeError(p.stderr[-2000:])
+        r["load"] = json.loads(p.stdout.strip().splitlines()[-1])
+        r["registration"] = {f"{m}/{c}": _register_queries(rep, work / f"site{n}", m, c, args.query_step)
+                             for m in methods for c in conditions}
+        results["replicated"] = r
+        print(f"\n== replicated map {r['photos']}: disk {r['disk_mb']:.0f} MB, load {r['load']['load_s']:.2f} s, "
+              f"{r['load']['rss_mb']:.0f} MB RSS")
+        for k, q in r["registration"].items():
+            print(f"  {k:12s} median {q['median_time_s']:.2f} s  p95 {q['p95_time_s']:.2f} s  "
+                  f"registered {q['registered_fraction']:.0%} of {q['queries']}")
         if args.json:
             Path(args.json).write_text(json.dumps(results, indent=1, default=str))
     if args.ray_speedup:
