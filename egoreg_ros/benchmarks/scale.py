@@ -321,8 +321,10 @@ def _print(r: dict) -> None:
     print("  build: " + ", ".join(f"{k[:-2]} {v:.0f} s" for k, v in t.items())
           + f"; peak RSS {r.get('build_rss_mb') or r.get('build_peak_rss_mb') or 0:.0f} MB; disk {r['disk_mb']:.0f} MB")
     print(f"  load: {r['load']['load_s']:.2f} s, {r['load']['rss_mb']:.0f} MB RSS")
+    def fmt(v, f):
+        return "-" if v is None else format(v, f)
+
     for k, q in r["registration"].items():
-        fmt = (lambda v, f: "-" if v is None else format(v, f))
         print(f"  {k:12s} median {fmt(q['median_time_s'], '.2f')} s  p95 {fmt(q['p95_time_s'], '.2f')} s  "
               f"registered {q['registered_fraction']:.0%} of {q['queries']}  median err "
               f"{fmt(q['median_error_m'], '.2f')} m  recall@{q['k']} {fmt(q['recall_at_k'], '.2f')}")

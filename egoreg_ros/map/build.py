@@ -52,6 +52,8 @@ from .format import MapError, MapWriter
 log = logging.getLogger(__name__)
 
 STAGES = ("extract", "match", "reconstruct", "align", "write")
+VERIFY_MIN_INLIERS = 15      # pairs stored by the match stage (the database gets min_num_inliers)
+RETRIEVAL_MIN_INLIERS = 30
 
 
 class BuildInterrupted(Exception):
@@ -78,7 +80,11 @@ class MapBuildOptions:
     match_max_ratio: float = 0.8      # COLMAP's SiftMatchingOptions
     match_max_distance: float = 0.7
     min_num_matches: int = 15
-    min_num_inliers: int = 15
+    # verified pairs need this many inliers; None: COLMAP's 15 for exhaustive and sequential
+    # pairs, RETRIEVAL_MIN_INLIERS for retrieval pairs (which test many pairs that do not
+    # overlap: on the 100-photo site, 571 of 1269 pairs verified at 15 were false, all with
+    # <= 26 inliers; at 30 none is left and 685 of the 698 true pairs stay)
+    min_num_inliers: int | None = None
     pair_chunk: int = 32              # pairs per matching task (and per checkpoint)
     resume: bool = False
     work_dir: str | None = None       # default: <out>.work
@@ -156,11 +162,15 @@ def _fingerprints(ctx: BuildContext) -> dict:
                   "sequential_overlap": o.sequential_overlap, "retrieval_pairs": o.retrieval_pairs, "seed": o.seed,
                   "cameras": cams, "single_camera": o.single_camera, "ratio": o.match_max_ratio,
                   "distance": o.match_max_distance, "min_matches": o.min_num_matches,
-                  "min_inliers": o.min_num_inliers, "pair_chunk": o.pair_chunk},
-        "reconstruct": {"min_registered_fraction": o.min_registered_fraction, "num_threads": o.num_threads,
+                  "pair_chunk": o.pair_chunk, "verify_floor": _verify_floor(o)},
+        "reconstruct": {"min_inliers": o.min_num_inliers, "min_registered_fraction": o.min_registered_fraction, "num_threads": o.num_threads,
                         "xfeat_matcher": o.xfeat_matcher, "lighterglue_max_images": o.lighterglue_max_images,
                         "xfeat_min_shared_points": o.xfeat_min_shared_points},
     }
+
+
+def _verify_floor(o: MapBuildOptions) -> int:
+    return min(VERIFY_MIN_INLIERS, o.min_num_inliers or VERIFY_MIN_INLIERS)
 
 
 def _open_work(ctx: BuildContext) -> None:
@@ -402,6 +412,10 @@ def match(ctx: BuildContext, feats: dict) -> tuple[Path, dict]:
     if method == "auto":
         method = "exhaustive" if len(ctx.names) <= ctx.opts.exhaustive_max_images else "retrieval"
     ctx.counters["match_method"] = method
+    min_inliers = ctx.opts.min_num_inliers
+    if min_inliers is None:
+        min_inliers = RETRIEVAL_MIN_INLIERS if method == "retrieval" else VERIFY_MIN_INLIERS
+    ctx.counters["min_num_inliers"] = min_inliers
     db_path, ids, cams = _database(ctx, feats)
     pairs_file = ctx.work / "pairs.txt"
     if pairs_file.is_file():
@@ -417,7 +431,7 @@ def match(ctx: BuildContext, feats: dict) -> tuple[Path, dict]:
     ch = max(1, ctx.opts.pair_chunk)
     chunks = [pairs[i:i + ch] for i in range(0, len(pairs), ch)]
     conf = {"max_ratio": ctx.opts.match_max_ratio, "max_distance": ctx.opts.match_max_distance,
-            "min_num_matches": ctx.opts.min_num_matches, "min_num_inliers": ctx.opts.min_num_inliers,
+            "min_num_matches": ctx.opts.min_num_matches, "min_num_inliers": _verify_floor(ctx.opts),
             "seed": ctx.opts.seed}
     results: dict = {}
     todo = []
@@ -465,7 +479,7 @@ def match(ctx: BuildContext, feats: dict) -> tuple[Path, dict]:
             for a, b, m, g in results[c]:
                 if len(m):
                     db.write_matches(ids[a], ids[b], np.asarray(m, np.uint32))
-                if g is not None:
+                if g is not None and len(g["inlier_matches"]) >= min_inliers:
                     db.write_two_view_geometry(ids[a], ids[b], tvg_from_dict(g))
                     verified[(a, b)] = int(len(g["inlier_matches"]))
     finally:
@@ -702,6 +716,7 @@ def write(ctx: BuildContext, out, overwrite: bool, rec, attempt: str, xf: dict |
             "mean_reprojection_error_px": float(rec.compute_mean_reprojection_error()),
             "initialisation": attempt, "matching": ctx.counters.get("match_method"),
             "pairs": ctx.counters.get("pairs"), "verified_pairs": ctx.counters.get("verified_pairs"),
+            "min_num_inliers": ctx.counters.get("min_num_inliers"),
             "timings": dict(ctx.timings), "executor": ctx.executor.describe(),
             "work": {k: v for k, v in ctx.counters.items() if isinstance(v, dict)}, **_rss_mb(),
         }
