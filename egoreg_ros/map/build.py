@@ -760,6 +760,7 @@ def build_map(images_dir, out, names_file=None, cameras_csv=None, align_csv=None
     work = Path(opts.work_dir) if opts.work_dir else out.with_name(out.name + ".work")
     ctx = BuildContext(images_dir, names, known_cams, gt_cams, cameras_csv, align_csv, opts, work,
                        executor or LocalExecutor())
+    created = not (work.exists() and any(work.iterdir()))
     _open_work(ctx)
     log.info("building a map from %d images in %s (%s; work folder %s)", len(names), images_dir,
              ctx.executor.describe(), work)
@@ -767,7 +768,15 @@ def build_map(images_dir, out, names_file=None, cameras_csv=None, align_csv=None
     # wall time depends on the load, the CPU time much less (in-process tasks only; Ray
     # workers' CPU is not in it)
     c0 = time.process_time()
-    feats = extract(ctx)
+    try:
+        feats = extract(ctx)
+    except InputError:
+        # bad input (an undecodable or empty image, a size that contradicts the cameras
+        # file): the inputs must change, so a work folder this run created goes, as a failed
+        # build leaves nothing; an interrupted or resumed build keeps its own
+        if created:
+            shutil.rmtree(work, ignore_errors=True)
+        raise
     ctx.timings["extract_cpu_s"], c0 = time.process_time() - c0, time.process_time()
     _stopped(ctx, "extract")
     db_path, _ = match(ctx, feats)
