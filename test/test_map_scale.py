@@ -121,6 +121,7 @@ def test_batch_registration_of_two_bags_equals_two_single_runs(synthetic_scene, 
 
 @pytest.fixture(scope="module")
 def site30(tmp_path_factory):
+    pytest.importorskip("ray")        # before generating: no cost where Ray is absent (CI)
     from egoreg_ros.synth import generate
     return generate(tmp_path_factory.mktemp("site") / "s", seed=3, preset="site", photos=30, workers=1,
                     photo_sizes=((480, 360), (480, 320), (360, 480)), frames=2, sequences=1,
