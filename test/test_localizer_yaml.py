@@ -12,10 +12,11 @@ YAML = Path(__file__).resolve().parents[1] / "config" / "localizer.yaml"
 
 
 def test_yaml_values_equal_the_dataclass_defaults():
-    params = yaml.safe_load(YAML.read_text())["egoreg_localizer"]["ros__parameters"]
+    params = yaml.safe_load(YAML.read_text())["/**"]["ros__parameters"]
     assert set(params) == {f.name for f in fields(LocalizerConfig)}
     for f in fields(LocalizerConfig):
-        assert params[f.name] == f.default and type(params[f.name]) is type(f.default), f.name
+        value = tuple(params[f.name]) if isinstance(f.default, tuple) else params[f.name]   # YAML has no tuple
+        assert value == f.default and type(value) is type(f.default), f.name
     assert LocalizerConfig.from_yaml(YAML) == LocalizerConfig()
 
 
@@ -51,9 +52,15 @@ def test_realtime_preset_names_only_known_parameters():
     import yaml
     from egoreg_ros.config import LocalizerConfig
     path = YAML.parent / "localizer_realtime.yaml"
-    params = yaml.safe_load(path.read_text())["egoreg_localizer"]["ros__parameters"]
+    params = yaml.safe_load(path.read_text())["/**"]["ros__parameters"]
     known = LocalizerConfig().to_dict()
     assert params and set(params) <= set(known), set(params) - set(known)
     cfg = LocalizerConfig.from_yaml(path)
     assert cfg.retrieval_top_k == params["retrieval_top_k"] < known["retrieval_top_k"]
     assert cfg.method == known["method"]          # everything else stays the default
+
+
+def test_the_demo_uses_the_shipped_realtime_preset():
+    from egoreg_ros.cli.demo import REALTIME_PRESET
+    from egoreg_ros.config import read_params_file
+    assert read_params_file(YAML.parent / "localizer_realtime.yaml") == REALTIME_PRESET

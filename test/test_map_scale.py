@@ -92,7 +92,8 @@ def _rows(path):
 
 
 def test_batch_registration_of_two_bags_equals_two_single_runs(synthetic_scene, synthetic_map, tmp_path):
-    from egoreg_ros.io.bag import frames_from_folder, write_bag
+    from egoreg_ros.io.bag import write_bag
+    from egoreg_ros.io.sources import frames_from_folder
     bags = []
     for seq in ("walk_a", "walk_b"):
         d = synthetic_scene / "sequences" / seq

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import importlib
 
-_BENCHMARKS = ["register", "match", "pruning", "replay", "speed", "synth", "scale"]
+_BENCHMARKS = ["register", "match", "study", "pruning", "replay", "continuous", "soak", "speed", "synth", "scale",
+               "xfeat_pairs", "xfeat_speed", "xfeat_retrieval", "xfeat_triangulation", "disk_lg"]
 
 
 def register(sub) -> None:
-    p = sub.add_parser("bench", help="benchmarks (registration, matching, pruning, replay)",
+    p = sub.add_parser("bench", help="benchmarks (registration, matching, pruning, replay, soak, map scale)",
                        description="Benchmarks: run by hand, figures recorded in docs/BENCHMARKS.md.")
     bsub = p.add_subparsers(dest="bench", metavar="BENCHMARK")
     for name in _BENCHMARKS:

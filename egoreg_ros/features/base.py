@@ -36,6 +36,7 @@ class Features:
         return int(self.keypoints.shape[0])
 
     def subset(self, idx) -> "Features":
+        """The keypoints at ``idx`` (with their extras), e.g. the map build's canonical order."""
         idx = np.asarray(idx)
         return Features(self.keypoints[idx], self.scales[idx], self.orientations[idx],
                         self.descriptors[idx], self.scores[idx], self.image_size, self.kind,

@@ -17,7 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .files import InputError, atomic_write_text
+from .files import InputError, atomic_write_text, read_csv_file
 from .images import list_images, read_gray
 
 LABEL_COLUMNS = ["name", "unstable", "angular_speed_deg_s", "blur_px"]
@@ -50,10 +50,11 @@ def write_labels_csv(path, labels) -> None:
 
 def read_labels_csv(path) -> dict[str, FrameLabel]:
     """labels.csv -> {image name: FrameLabel}; InputError on a missing or malformed file."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"labels file not found: {path}")
-    with open(path, newline="") as f:
+    return read_csv_file(path, "labels", _read_labels)
+
+
+def _read_labels(path: Path) -> dict[str, FrameLabel]:
+    with open(path, newline="", encoding="utf-8") as f:
         reader = csv.DictReader(f)
         missing = [c for c in LABEL_COLUMNS if c not in (reader.fieldnames or [])]
         if missing:

@@ -1,6 +1,8 @@
-"""Query frame sources for offline registration: an image folder, a video file, a rosbag2.
+"""Query frame sources for offline registration: an image folder, a video file (a rosbag2's
+frames come from :func:`egoreg_ros.io.bag.bag_frames`, which builds on this module: the
+import goes one way), and the (name, image) iterators that ``egoreg bag write`` records.
 
-Each yields :class:`Frame` in order. An unreadable frame is yielded with ``image=None`` and
+Each source yields :class:`Frame` in order. An unreadable frame is yielded with ``image=None`` and
 an ``error`` saying why, so that the caller logs it and writes a row for it instead of
 stopping or fabricating anything.
 """
@@ -13,6 +15,7 @@ from typing import Iterator
 import numpy as np
 
 from ..geometry import CameraPose
+from .camera_info import Intrinsics
 from .files import InputError
 from .images import list_images, read_gray
 
@@ -23,7 +26,8 @@ class Frame:
     stamp: float                      # seconds
     image: np.ndarray | None          # 8-bit grey; None when unreadable (see error)
     error: str = ""
-    camera: CameraPose | None = None  # intrinsics carried by the source (a bag's CameraInfo)
+    camera: CameraPose | None = None  # intrinsics carried by the source, used as they are
+    camera_info: Intrinsics | None = None   # the latest CameraInfo before it (a bag), raw: for the intake
 
 
 def image_folder_frames(folder, names_file=None, rate_hz: float = 30.0) -> Iterator[Frame]:
@@ -39,11 +43,18 @@ def image_folder_frames(folder, names_file=None, rate_hz: float = 30.0) -> Itera
 
 def video_frames(path, gray: bool = True) -> Iterator[Frame]:
     """The frames of a video file (cv2.VideoCapture), named ``frame_000000``, ... and stamped by
-    the video's frame rate; 8-bit grey, or BGR with ``gray=False``."""
-    import cv2
+    the video's frame rate; 8-bit grey, or BGR with ``gray=False``. A missing path or a folder
+    is an InputError at the call, before anything is written."""
     path = Path(path)
+    if path.is_dir():
+        raise InputError(f"--video wants a video file, {path} is a folder (a folder of images: --images)")
     if not path.is_file():
         raise InputError(f"video not found: {path}")
+    return _video_frames(path, gray)
+
+
+def _video_frames(path: Path, gray: bool) -> Iterator[Frame]:
+    import cv2
     cap = cv2.VideoCapture(str(path))
     if not cap.isOpened():
         raise InputError(f"cannot open video (corrupt or unsupported codec): {path}")
@@ -64,17 +75,35 @@ def video_frames(path, gray: bool = True) -> Iterator[Frame]:
         raise InputError(f"no frames could be read from {path}")
 
 
-def bag_frames(path, topic: str | None = None) -> Iterator[Frame]:
-    """A rosbag2's image topic; undecodable messages come out as frames with an error."""
-    from .bag import iter_bag_frames
-    skipped: list[tuple[int, str]] = []
+def frames_from_folder(folder, names: list[str] | None = None, gray: bool = False) -> Iterator[tuple[str, np.ndarray]]:
+    """(name, image) for the images of ``folder``: sorted names, or the given list, in order."""
+    import cv2
+    folder = Path(folder)
+    if names is None:
+        names = list_images(folder)
+    flag = cv2.IMREAD_GRAYSCALE if gray else cv2.IMREAD_COLOR
+    for name in names:
+        path = folder / name
+        if not path.is_file():
+            raise InputError(f"image not found: {path}")
+        img = cv2.imdecode(np.fromfile(str(path), dtype=np.uint8), flag)
+        if img is None:
+            raise InputError(f"cannot decode image (corrupt or unsupported format): {path}")
+        yield name, img
 
-    def pending():
-        while skipped:
-            stamp, reason = skipped.pop(0)
-            yield Frame(str(stamp), stamp * 1e-9, None, reason)
 
-    for bf in iter_bag_frames(path, topic, on_skip=lambda stamp, reason: skipped.append((stamp, reason))):
-        yield from pending()
-        yield Frame(bf.name, bf.stamp_ns * 1e-9, bf.gray, "", bf.camera)
-    yield from pending()
+def frames_from_video(path, gray: bool = False) -> Iterator[tuple[str, np.ndarray]]:
+    """(``frame_000000``, image), ... for the frames of a video file (:func:`video_frames`)."""
+    for fr in video_frames(path, gray=gray):
+        yield fr.name, fr.image
+
+
+def video_rate(path) -> float:
+    """The frame rate a video file declares (0 if none)."""
+    import cv2
+    cap = cv2.VideoCapture(str(path))
+    try:
+        fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+    finally:
+        cap.release()
+    return fps if np.isfinite(fps) and fps > 0 else 0.0

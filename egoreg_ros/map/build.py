@@ -18,6 +18,11 @@ Stages (``build_map`` runs them in order; each reports progress and its time):
 5. ``write``: per registered image its keypoints, descriptors, 3D point ids and extras, the
    retrieval index per feature set, the manifest (``format.MapWriter``, atomic).
 
+An unreadable photo (empty, corrupt, a header claiming a huge image) costs that photo: it
+is logged ("skipping NAME: why") and left out; fewer than 2 readable photos is an error.
+Inputs are checked before any work starts (``_check_inputs``), and a killed earlier build
+of the same map is cleaned up first (``format.recover_leftovers``).
+
 Tasks run on an executor (``egoreg_ros.parallel``): in-process, or Ray (local instance or a
 cluster); the results are the same. Everything a stage finishes is kept in a work folder
 (``<out>.work`` by default): per-image feature files, the pair list and verified matches in
@@ -43,11 +48,12 @@ import numpy as np
 
 from ..geometry import COLMAP_PIXEL_OFFSET, CameraPose, rotmat_to_quat
 from ..io.cameras import read_cameras_csv
-from ..parallel import LocalExecutor
+from ..features import FEATURE_KINDS
 from ..features.base import Features
+from ..parallel import LocalExecutor
 from ..io.files import InputError
 from ..io.images import list_images
-from .format import MapError, MapWriter
+from .format import MapError, MapWriter, recover_leftovers
 
 log = logging.getLogger(__name__)
 
@@ -107,6 +113,12 @@ class BuildContext:
     timings: dict = field(default_factory=dict)
     counters: dict = field(default_factory=dict)
     cpu_write_start: float = 0.0
+    # name -> number of its feature file in the work folder, over every listed image (the
+    # extract stage drops unreadable photos from ``names``; the file numbers stay)
+    file_index: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.file_index = self.file_index or {n: i for i, n in enumerate(self.names)}
 
     def count(self, stage: str, what: str, n: int = 1) -> None:
         c = self.counters.setdefault(stage, {})
@@ -204,8 +216,11 @@ def _open_work(ctx: BuildContext) -> None:
                 break
         log.info("resuming the build in %s", ctx.work)
     else:
-        ctx.work.mkdir(parents=True, exist_ok=True)
-        _atomic_json(state_path, {"names": ctx.names, "fingerprints": fp})
+        try:
+            ctx.work.mkdir(parents=True, exist_ok=True)
+            _atomic_json(state_path, {"names": ctx.names, "fingerprints": fp})
+        except OSError as exc:
+            raise MapError(f"cannot write the build's work folder {ctx.work}: {exc.strerror or exc}") from None
     for d in ("features", "matches", "xfeat_matches"):
         (ctx.work / d).mkdir(exist_ok=True)
 
@@ -251,7 +266,9 @@ def _features_from(arrays, kind: str, size) -> Features:
 
 def extract(ctx: BuildContext) -> dict:
     """Stage 1: features of every image (read back from the work folder where done).
-    Returns name -> {kind: Features (descriptors float16)} without the extras."""
+    Returns name -> {kind: Features (descriptors float16)} without the extras. An unreadable
+    photo (empty, corrupt, a lying header) costs that photo, not the build: it is logged and
+    dropped from ``ctx.names``; fewer than 2 readable photos is an InputError."""
     from .tasks import extract_task
     t0 = time.perf_counter()
     conf = _extract_conf(ctx)
@@ -259,7 +276,8 @@ def extract(ctx: BuildContext) -> dict:
     ctx.count("extract", "computed", 0)
     feats: dict = {}
     todo = []
-    for i, n in enumerate(ctx.names):
+    for n in ctx.names:
+        i = ctx.file_index[n]
         p = _feature_file(ctx, i)
         if p.is_file():
             try:
@@ -274,19 +292,22 @@ def extract(ctx: BuildContext) -> dict:
     log.info("extract: %s features of %d images (%s)", "+".join(conf["kinds"]), len(todo), ctx.executor.describe())
     prog = _Progress("extract", len(todo))
 
+    names = {i: n for n, i in ctx.file_index.items()}
+    skipped = []
+
     def jobs():
         for i in todo:
-            n = ctx.names[i]
-            data = (ctx.images_dir / n).read_bytes()
-            if not data:
-                raise InputError(f"image file is empty: {ctx.images_dir / n}")
-            yield (n, data, conf)
+            path = ctx.images_dir / names[i]
+            yield (str(path), path.read_bytes(), conf)   # an empty file: the task's error
 
     for k, out in ctx.executor.map_unordered(extract_task, jobs()):
         i = todo[k]
-        n = ctx.names[i]
+        n = names[i]
         if "error" in out:
-            raise InputError(f"{out['error']} ({ctx.images_dir})")
+            log.warning("skipping %s: %s", n, out["error"])
+            skipped.append(n)
+            prog.step()
+            continue
         w, h = (int(v) for v in out["size"])
         if ctx.known_cams is not None and (w, h) != (ctx.known_cams[n].width, ctx.known_cams[n].height):
             raise InputError(f"{n}: image is {w}x{h} but cameras file says "
@@ -296,6 +317,11 @@ def extract(ctx: BuildContext) -> dict:
         feats[n] = {kind: _features_from(out, kind, out["size"]) for kind in ctx.opts.features}
         ctx.count("extract", "computed")
         prog.step()
+    if skipped:
+        ctx.names = [n for n in ctx.names if n not in set(skipped)]
+        ctx.counters["skipped_images"] = sorted(skipped)
+    if len(ctx.names) < 2:
+        raise InputError(f"a map needs at least 2 readable photos, {ctx.images_dir} has {len(ctx.names)}")
     ctx.timings["extract_s"] = time.perf_counter() - t0
     log.info("extract: done in %.1f s", ctx.timings["extract_s"])
     return feats
@@ -662,7 +688,7 @@ def write(ctx: BuildContext, out, overwrite: bool, rec, attempt: str, xf: dict |
     from ..retrieval.vocab_tree import index_to_arrays, train_vocabulary
     t0 = time.perf_counter()
     reg = sorted(rec.images[i].name for i in rec.reg_image_ids())
-    row = {n: i for i, n in enumerate(ctx.names)}
+    row = ctx.file_index
     db_cams, point_ids = [], {}
     for n in reg:
         im = rec.find_image_with_name(n)
@@ -712,6 +738,7 @@ def write(ctx: BuildContext, out, overwrite: bool, rec, attempt: str, xf: dict |
         stats = {
             "input_images": len(ctx.names), "registered_images": len(reg),
             "unregistered": sorted(set(ctx.names) - set(reg)),
+            "skipped_unreadable": ctx.counters.get("skipped_images", []),
             "points3D": int(len(ids)), "mean_track_length": float(track.mean()) if len(track) else 0.0,
             "mean_reprojection_error_px": float(rec.compute_mean_reprojection_error()),
             "initialisation": attempt, "matching": ctx.counters.get("match_method"),
@@ -742,21 +769,12 @@ def build_map(images_dir, out, names_file=None, cameras_csv=None, align_csv=None
     out = Path(out)
     t_start = time.perf_counter()
     names = list_images(images_dir, names_file)
-    unknown = [k for k in opts.features if k not in ("sift", "xfeat")]
-    if unknown or "sift" not in opts.features:
-        raise InputError(f"--features must include sift (the SfM runs on it); unknown: {unknown}")
-    if opts.xfeat_matcher not in ("auto", "xfeat", "xfeat_lg"):
-        raise InputError(f"unknown XFeat matcher {opts.xfeat_matcher!r}")
-    if opts.stop_after not in (None, "extract", "match", "reconstruct_sfm", "reconstruct"):
-        raise InputError(f"unknown stage {opts.stop_after!r} for stop_after")
+    known_cams, gt_cams = _check_inputs(images_dir, names, names_file, cameras_csv, align_csv, opts)
+    recover_leftovers(out)           # a killed earlier build's folders; its old map put back
+    if out.exists() and not out.is_dir():
+        raise MapError(f"{out} is a file, not a map folder: give another --out")
     if out.exists() and not overwrite:
         raise MapError(f"{out} already exists (use --overwrite to replace it)")
-    known_cams = read_cameras_csv(cameras_csv) if cameras_csv else None
-    if known_cams is not None:
-        missing = [n for n in names if n not in known_cams]
-        if missing:
-            raise InputError(f"{cameras_csv}: no intrinsics for {len(missing)} image(s): {', '.join(missing[:5])}")
-    gt_cams = read_cameras_csv(align_csv) if align_csv else None
     work = Path(opts.work_dir) if opts.work_dir else out.with_name(out.name + ".work")
     ctx = BuildContext(images_dir, names, known_cams, gt_cams, cameras_csv, align_csv, opts, work,
                        executor or LocalExecutor())
@@ -795,6 +813,33 @@ def build_map(images_dir, out, names_file=None, cameras_csv=None, align_csv=None
              path, t["total_s"], t.get("extract_s", 0), t.get("match_s", 0), t.get("reconstruct_s", 0),
              t.get("align_s", 0), t.get("write_s", 0))
     return path
+
+
+def _check_inputs(images_dir: Path, names: list, names_file, cameras_csv, align_csv, opts: MapBuildOptions):
+    """(intrinsics by name or None, ground-truth cameras or None); InputError on bad input,
+    before any work folder exists."""
+    unknown = [k for k in opts.features if k not in FEATURE_KINDS]
+    if unknown or "sift" not in opts.features:
+        raise InputError(f"--features must include sift (the SfM runs on it); unknown: {unknown}")
+    if opts.xfeat_matcher not in ("auto", "xfeat", "xfeat_lg"):
+        raise InputError(f"unknown XFeat matcher {opts.xfeat_matcher!r}")
+    if opts.matching not in ("auto", "exhaustive", "sequential", "retrieval"):
+        raise InputError(f"unknown matching mode {opts.matching!r}")
+    if opts.stop_after not in (None, "extract", "match", "reconstruct_sfm", "reconstruct"):
+        raise InputError(f"unknown stage {opts.stop_after!r} for stop_after")
+    known_cams = read_cameras_csv(cameras_csv) if cameras_csv else None
+    if known_cams is not None:
+        missing = [n for n in names if n not in known_cams]
+        if missing:
+            raise InputError(f"{cameras_csv}: no intrinsics for {len(missing)} image(s): {', '.join(missing[:5])}")
+    gt_cams = read_cameras_csv(align_csv) if align_csv else None
+    if gt_cams is not None and sum(n in gt_cams for n in names) < 3:
+        raise InputError(f"{align_csv}: alignment needs ground truth for at least 3 of the images, it has "
+                         f"{sum(n in gt_cams for n in names)} of {len(names)}")
+    if len(names) < 2:
+        raise InputError(f"a map needs at least 2 overlapping photos, {images_dir} has {len(names)}"
+                         + (" listed" if names_file else ""))
+    return known_cams, gt_cams
 
 
 # ---------------------------------------------------------------- helpers

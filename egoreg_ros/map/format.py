@@ -29,7 +29,21 @@ the retrieval index, and a database image's arrays are read when it is first ret
 The writer builds the folder under a temporary name beside the target and renames it into
 place, so a failed build never leaves a half map, and an existing map is replaced only
 once the new one is complete. The reader checks the manifest's format and version and every
-file's size and checksum, and says what is wrong with an old, partial or damaged map.
+file's size and checksum, and says what is wrong with an old, partial or damaged map (an array
+file that does not load, even with a checksum that matches, is a damaged map too).
+
+A map replaced on disk while it is loaded is never mixed into the loaded one: the per-image
+arrays of a version-2 map are memory-mapped at load (the maps hold the files of the build
+loaded), and every file read after load (a database image's arrays on a cache miss, a
+retrieval index, version 1's nothing) is first checked to be the file the manifest read at
+load lists (its stat, else its sha256): one of another build is refused ("reload the map").
+``preload`` reads the retrieval indexes up front and pins the memory maps, after which the
+loaded map no longer touches the folder's current contents.
+
+A build killed (kill -9) leaves its ``.MAP.building-PID-*`` folder, and one killed between the
+two renames of the commit leaves ``.MAP.old-PID`` with no MAP: the next build of MAP, or the
+next reader of MAP, removes the leftovers of dead processes and renames the old map back into
+place (:func:`recover_leftovers`).
 """
 from __future__ import annotations
 
@@ -40,6 +54,8 @@ import logging
 import os
 import shutil
 import tempfile
+import zipfile
+import zlib
 from collections import OrderedDict
 from pathlib import Path
 
@@ -63,6 +79,53 @@ DEFAULT_CACHE_IMAGES = 128   # database images whose arrays stay decoded (LRU)
 
 class MapError(Exception):
     """A map that is missing, partial, damaged or of another format version."""
+
+
+# ---------------------------------------------------------------- leftovers of killed builds
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _leftover_pid(p: Path, tag: str) -> int | None:
+    """The pid in ``.NAME.<tag>-PID[-...]``; None if the name carries none (an older build)."""
+    rest = p.name.split(f".{tag}-", 1)[1]
+    head = rest.split("-", 1)[0]
+    return int(head) if head.isdigit() else None
+
+
+def recover_leftovers(out) -> None:
+    """Remove the ``.building`` folders of dead builds of ``out``; if ``out`` is missing but a
+    dead build left ``.NAME.old-PID`` (killed between its two renames), rename it back."""
+    out = Path(out)
+    parent = out.parent
+    if not parent.is_dir():
+        return
+    dead = lambda p, tag: (lambda pid: pid is None or not _pid_alive(pid))(_leftover_pid(p, tag))  # noqa: E731
+    olds = sorted((p for p in parent.glob(f".{out.name}.old-*") if p.is_dir() and dead(p, "old")),
+                  key=lambda p: p.stat().st_mtime)
+    if olds and not out.exists():
+        log.warning("%s: restoring the previous map from %s (a build was interrupted while replacing it)",
+                    out, olds[-1].name)
+        os.replace(olds.pop(), out)
+    for p in olds + [p for p in parent.glob(f".{out.name}.building-*") if p.is_dir() and dead(p, "building")]:
+        log.warning("removing %s, left by an interrupted map build", p)
+        shutil.rmtree(p, ignore_errors=True)
+
+
+def _load_npz(path: Path, map_path: Path) -> dict:
+    """Every array of an .npz of the map; a file that does not load is a damaged map."""
+    try:
+        with np.load(path) as z:
+            return {k: z[k] for k in z.files}
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+        raise MapError(f"{map_path}: damaged map, {path.relative_to(map_path)} does not load "
+                       f"({type(exc).__name__}: {exc})") from None
 
 
 # ---------------------------------------------------------------- writing
@@ -120,13 +183,20 @@ class MapWriter:
 
     def __init__(self, out, overwrite: bool = False, version: int = MAP_FORMAT_VERSION):
         self.out = Path(out)
+        recover_leftovers(self.out)
         if self.out.exists() and not overwrite:
             raise MapError(f"{self.out} already exists (use --overwrite to replace it)")
+        if self.out.exists() and not self.out.is_dir():
+            raise MapError(f"{self.out} is a file, not a map folder: give another --out")
         if version not in READABLE_VERSIONS:
             raise ValueError(f"cannot write map format version {version}")
         self.version = version
-        self.out.parent.mkdir(parents=True, exist_ok=True)
-        self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.building-", dir=self.out.parent))
+        try:
+            self.out.parent.mkdir(parents=True, exist_ok=True)
+            self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.building-{os.getpid()}-",
+                                             dir=self.out.parent))
+        except OSError as exc:
+            raise MapError(f"cannot write the map beside {self.out}: {exc.strerror or exc}") from None
         self.manifest: dict = {"format": MAP_FORMAT, "version": version}
         self._committed = False
 
@@ -219,6 +289,8 @@ def _json_default(o):
 def read_manifest(path) -> dict:
     path = Path(path)
     if not path.exists():
+        recover_leftovers(path)
+    if not path.exists():
         raise MapError(f"map not found: {path}")
     if not path.is_dir():
         raise MapError(f"not a map folder: {path}")
@@ -230,6 +302,8 @@ def read_manifest(path) -> dict:
         manifest = json.loads(mf.read_text())
     except (OSError, ValueError) as exc:
         raise MapError(f"{mf}: unreadable manifest ({exc})") from None
+    if not isinstance(manifest, dict):
+        raise MapError(f"{mf}: unreadable manifest (not a JSON object)")
     if manifest.get("format") != MAP_FORMAT:
         raise MapError(f"{path}: not an egoreg map (format {manifest.get('format')!r})")
     if manifest.get("version") not in READABLE_VERSIONS:
@@ -241,6 +315,10 @@ def read_manifest(path) -> dict:
 def verify_files(path, manifest: dict, checksums: bool = True) -> None:
     path = Path(path)
     files = manifest.get("files", {})
+    kinds = manifest.get("features", [])
+    if (not isinstance(files, dict) or not all(isinstance(m, dict) for m in files.values())
+            or not isinstance(kinds, list) or not all(isinstance(k, str) for k in kinds)):
+        raise MapError(f"{path}: damaged map, the manifest's file or feature list is malformed")
     for rel, meta in files.items():
         p = path / rel
         if not p.is_file():
@@ -254,11 +332,18 @@ def verify_files(path, manifest: dict, checksums: bool = True) -> None:
             raise MapError(f"{path}: partial map, manifest lists no {required}")
 
 
-class _Kind:
-    """The feature arrays of one kind (memory-mapped for version 2 when lazy, else in memory)."""
+def _stat_key(p: Path) -> tuple:
+    st = p.stat()
+    return (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
 
-    def __init__(self, arrays: dict, extras: dict):
+
+class _Kind:
+    """The feature arrays of one kind (memory-mapped for version 2 when lazy, else in memory).
+    ``files``: the map files its arrays are read from after load (memory-mapped ones)."""
+
+    def __init__(self, arrays: dict, extras: dict, files=()):
         self.arrays = arrays
+        self.files = tuple(files)
         self.names = [str(n) for n in arrays["names"]]
         self.index = {n: i for i, n in enumerate(self.names)}
         self.offsets = np.asarray(arrays["offsets"], np.int64)
@@ -275,21 +360,27 @@ class LocalizationMap:
     ``lazy`` (default): the per-image arrays of a version-2 map are memory-mapped when the map
     is loaded (so a map renamed into place later is never mixed in: the maps hold the loaded
     files) and an image's arrays are decoded when it is first retrieved; ``cache_images``
-    decoded images per feature kind are kept, least recently used dropped first.
-    ``lazy=False`` reads every array into memory at load (the same values)."""
+    decoded images per feature kind are kept, least recently used dropped first. A cache miss
+    after the map changed on disk is refused (MapError "reload the map"), as any file read
+    after load, unless ``preload`` pinned the kind. ``lazy=False`` reads every array into
+    memory at load (the same values)."""
 
     def __init__(self, path, verify_checksums: bool = True, cache_images: int = DEFAULT_CACHE_IMAGES,
                  lazy: bool = True):
         self.path = Path(path)
         self.manifest = read_manifest(self.path)
+        # which files were there when the manifest was read and checked (see _check_same_build)
+        files = self.manifest.get("files", {})
+        self._stats = {rel: _stat_key(self.path / rel) for rel in (files if isinstance(files, dict) else ())
+                       if isinstance(rel, str) and (self.path / rel).is_file()}
         verify_files(self.path, self.manifest, checksums=verify_checksums)
         self.version = int(self.manifest["version"])
         self.lazy = bool(lazy)
         self.cache_images = max(1, int(cache_images))
         try:
             self.cameras: dict[str, CameraPose] = read_cameras_csv(self.path / "cameras.csv")
-            with np.load(self.path / "points3D.npz") as z:
-                ids, xyz = z["ids"].astype(np.int64), z["xyz"].astype(np.float64)
+            z = _load_npz(self.path / "points3D.npz", self.path)
+            ids, xyz = z["ids"].astype(np.int64), z["xyz"].astype(np.float64)
             self._kinds = {k: self._open_kind(k) for k in self.feature_kinds}
         except (OSError, ValueError, KeyError) as exc:
             raise MapError(f"{self.path}: damaged map ({exc})") from None
@@ -301,10 +392,17 @@ class LocalizationMap:
         self._db_cache: OrderedDict = OrderedDict()
         self.cache_misses = 0
 
-    def _npy(self, rel: str, mmap: bool) -> np.ndarray:
+    def _npy(self, rel: str, mmap: bool, mapped: list) -> np.ndarray:
         if rel not in self.manifest.get("files", {}):
             raise MapError(f"{self.path}: partial map, manifest lists no {rel}")
-        return np.load(self.path / rel, mmap_mode="r" if mmap else None, allow_pickle=False)
+        self._check_same_build(rel)
+        try:
+            a = np.load(self.path / rel, mmap_mode="r" if mmap else None, allow_pickle=False)
+        except Exception as exc:    # noqa: BLE001 - a garbled .npy header raises ValueError, SyntaxError, TokenError...
+            raise MapError(f"{self.path}: damaged map, {rel} does not load ({type(exc).__name__}: {exc})") from None
+        if mmap:
+            mapped.append(rel)
+        return a
 
     def _open_kind(self, kind: str) -> _Kind:
         files = self.manifest.get("files", {})
@@ -312,28 +410,35 @@ class LocalizationMap:
             rel = f"features/{kind}.npz"
             if rel not in files:
                 raise MapError(f"{self.path}: partial map, manifest lists no {rel}")
-            with np.load(self.path / rel) as z:
-                a = {k: z[k] for k in z.files}
+            self._check_same_build(rel)
+            a = _load_npz(self.path / rel, self.path)
             a["descriptors"] = a["descriptors"].astype(np.float32)
             extras = {}
             if f"features/{kind}.extras.npz" in files:
-                with np.load(self.path / f"features/{kind}.extras.npz") as z:
-                    extras = {k: (z[k].astype(np.float32), None) for k in z.files}
-            return _Kind(a, extras)
-        a = {k: self._npy(f"features/{kind}/{k}.npy", self.lazy and k not in ("names", "offsets", "image_sizes"))
-             for k in FEATURE_ARRAYS}
-        extras = {}
-        prefix = f"features/{kind}/extra."
-        for rel in files:
-            if rel.startswith(prefix) and not rel.endswith(".scale.npy"):
-                name = rel[len(prefix):-len(".npy")]
-                scale_rel = f"{prefix}{name}.scale.npy"
-                scale = self._npy(scale_rel, False) if scale_rel in files else None
-                extras[name] = (self._npy(rel, self.lazy), scale)
-        n = len(a["names"])
-        if len(a["offsets"]) != n + 1 or int(a["offsets"][-1]) != len(a["keypoints"]):
+                self._check_same_build(f"features/{kind}.extras.npz")
+                extras = {k: (v.astype(np.float32), None)
+                          for k, v in _load_npz(self.path / f"features/{kind}.extras.npz", self.path).items()}
+            k = _Kind(a, extras)
+        else:
+            mapped: list = []
+            a = {k: self._npy(f"features/{kind}/{k}.npy", self.lazy and k not in ("names", "offsets", "image_sizes"),
+                              mapped)
+                 for k in FEATURE_ARRAYS}
+            extras = {}
+            prefix = f"features/{kind}/extra."
+            for rel in files:
+                if rel.startswith(prefix) and not rel.endswith(".scale.npy"):
+                    name = rel[len(prefix):-len(".npy")]
+                    scale_rel = f"{prefix}{name}.scale.npy"
+                    scale = self._npy(scale_rel, False, mapped) if scale_rel in files else None
+                    extras[name] = (self._npy(rel, self.lazy, mapped), scale)
+            k = _Kind(a, extras, files=mapped)
+        n = len(k.names)
+        if (len(k.offsets) != n + 1 or int(k.offsets[-1]) != len(a["keypoints"]) or len(k.image_sizes) != n
+                or any(len(a[f]) != len(a["keypoints"]) for f in FEATURE_ARRAYS[3:])
+                or np.any(np.diff(k.offsets) < 0)):
             raise MapError(f"{self.path}: damaged map, {kind} offsets do not match its arrays")
-        return _Kind(a, extras)
+        return k
 
     # --------------------------------------------------------- contents
     @property
@@ -352,6 +457,33 @@ class LocalizationMap:
                            f"`egoreg map build --features {kind}`")
         return k
 
+    def _check_same_build(self, rel: str) -> None:
+        """Refuse a file read after load that is not the one the manifest read at load lists
+        (the map was rebuilt or replaced on disk since): its keypoints would be joined to this
+        build's 3D points."""
+        meta = self.manifest.get("files", {}).get(rel)
+        p = self.path / rel
+        if meta is not None and p.is_file() and _stat_key(p) == self._stats.get(rel):
+            return          # the very file that was there (and checked) at load
+        if meta is None or not p.is_file() or p.stat().st_size != meta.get("bytes") or _sha256(p) != meta.get("sha256"):
+            raise MapError(f"{self.path}: {rel} is not the file of the map build loaded at start-up (the map "
+                           "changed on disk since); reload the map")
+
+    def preload(self, kinds=None) -> "LocalizationMap":
+        """Read every lazily read file now (the retrieval indexes of ``kinds``, default all), each
+        checked against the manifest, and pin the kinds' memory-mapped arrays (they hold the
+        files of this build: later reads are not checked against the folder, which may by then
+        hold another build): a map loaded in the background is complete when swapped in. The
+        per-image arrays stay memory-mapped, so a landmark-size map is not read into memory."""
+        for kind in (kinds or self.feature_kinds):
+            K = self._kind(kind)
+            for rel in K.files:
+                self._check_same_build(rel)
+            K.files = ()
+            if f"retrieval/{kind}.npz" in self.manifest.get("files", {}):
+                self.retrieval(kind)
+        return self
+
     def db_image(self, name_or_index, kind: str = "sift") -> DbImage:
         K = self._kind(kind)
         i = K.index[name_or_index] if isinstance(name_or_index, str) else int(name_or_index)
@@ -361,6 +493,8 @@ class LocalizationMap:
             self._db_cache.move_to_end(key)
             return db
         self.cache_misses += 1
+        for rel in K.files:             # read from disk now: still the files of the loaded build?
+            self._check_same_build(rel)
         s, e = int(K.offsets[i]), int(K.offsets[i + 1])
         name = K.names[i]
         f = Features(K.slice("keypoints", s, e), K.slice("scales", s, e), K.slice("orientations", s, e),
@@ -377,9 +511,6 @@ class LocalizationMap:
             self._db_cache.popitem(last=False)
         return db
 
-    def num_db_images(self, kind: str = "sift") -> int:
-        return len(self._kind(kind).names)
-
     def xyz(self, point3D_ids: np.ndarray) -> np.ndarray:
         """World coordinates of the given 3D point ids (all must exist)."""
         ids = np.asarray(point3D_ids, np.int64)
@@ -395,8 +526,11 @@ class LocalizationMap:
             rel = f"retrieval/{kind}.npz"
             if rel not in self.manifest.get("files", {}):
                 raise MapError(f"{self.path}: the map has no retrieval index for {kind} features")
-            with np.load(self.path / rel) as z:
-                self._retrieval[kind] = index_from_arrays({k: z[k] for k in z.files})
+            self._check_same_build(rel)
+            try:
+                self._retrieval[kind] = index_from_arrays(_load_npz(self.path / rel, self.path))
+            except (KeyError, ValueError, IndexError) as exc:
+                raise MapError(f"{self.path}: damaged map, {rel} ({exc})") from None
         return self._retrieval[kind]
 
     def reconstruction(self):

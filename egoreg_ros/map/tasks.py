@@ -20,16 +20,18 @@ _MODELS: dict = {}
 
 
 # ---------------------------------------------------------------- extraction
-def extract_task(name: str, data: bytes, conf: dict) -> dict:
-    """Decode one image and return its features (and matchers' extras) as arrays:
-    ``<kind>.<field>`` for each kind in conf["kinds"], ``<kind>.extra.<key>``, ``size``."""
-    import cv2
-
+def extract_task(where: str, data: bytes, conf: dict) -> dict:
+    """Decode one image (``where``: its path, for the error) and return its features (and
+    matchers' extras) as arrays: ``<kind>.<field>`` for each kind in conf["kinds"],
+    ``<kind>.extra.<key>``, ``size``; ``{"error": reason}`` when it does not decode."""
     from ..features import get_extractor
+    from ..io.files import InputError
+    from ..io.images import decode_gray
     from ..matchers import get_matcher
-    g = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE)
-    if g is None or g.size == 0:
-        return {"error": f"cannot decode image (corrupt or unsupported format): {name}"}
+    try:
+        g = decode_gray(data, where)
+    except InputError as exc:
+        return {"error": str(exc)}
     out = {"size": np.array([g.shape[1], g.shape[0]], np.int64)}
     for kind in conf["kinds"]:
         key = ("extractor", kind, tuple(sorted(conf[kind].items())))
