@@ -58,8 +58,8 @@ class Scene:
                      d.astype(np.float32), np.ones(n, np.float32), (W, H), "sift")
         return f, pid
 
-    def write_map(self, out, overwrite=False):
-        with MapWriter(out, overwrite=overwrite) as w:
+    def write_map(self, out, overwrite=False, version=None):
+        with MapWriter(out, overwrite=overwrite, **({} if version is None else {"version": version})) as w:
             import pycolmap
             w.write_reconstruction(pycolmap.Reconstruction())
             w.write_cameras(self.db)

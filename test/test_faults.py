@@ -194,10 +194,14 @@ def _damage_with_matching_checksum(map_dir: Path, rel: str) -> None:
     (map_dir / "manifest.json").write_text(json.dumps(mf))
 
 
-@pytest.mark.parametrize("rel", ["features/sift.npz", "points3D.npz", "retrieval/sift.npz"])
-def test_damaged_array_inside_a_map_is_a_clear_error(tmp_path, tiny_map, photos, rel):
+@pytest.mark.parametrize("version, rel", [(2, "features/sift/offsets.npy"), (2, "points3D.npz"),
+                                          (2, "retrieval/sift.npz"), (1, "features/sift.npz")])
+def test_damaged_array_inside_a_map_is_a_clear_error(tmp_path, tiny_map, photos, version, rel):
     m = tmp_path / "map"
-    shutil.copytree(tiny_map, m)
+    if version == 2:
+        shutil.copytree(tiny_map, m)
+    else:                                            # the version-1 layout (still read)
+        Scene(seed=1, n_points=600, n_db=3).write_map(m, version=1)
     _damage_with_matching_checksum(m, rel)
     r = egoreg("register", "--map", m, "--images", photos, "--out", tmp_path / "p.csv")
     assert_clean_error(r, "damaged map")

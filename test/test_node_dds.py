@@ -180,7 +180,7 @@ def test_missing_map_exits_non_zero_with_a_clear_message(tmp_path, ros_domain):
 def test_damaged_map_exits_non_zero_with_a_clear_message(tmp_path, ros_domain):
     from mapfactory import Scene
     m = Scene(seed=2, n_points=300, n_db=3).write_map(tmp_path / "map")
-    (m / "features" / "sift.npz").write_bytes(b"truncated")
+    (m / "features" / "sift" / "descriptors.npy").write_bytes(b"truncated")
     r = _real_node(["--ros-args", "-p", f"map_path:={m}"], ros_domain)
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert "egoreg_localizer: error:" in r.stderr and "damaged map" in r.stderr

@@ -18,7 +18,10 @@ def register(sub) -> None:
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--images", help="folder of query images (sorted by name)")
     src.add_argument("--video", help="video file (frames in order; a sequence)")
-    src.add_argument("--bag", help="rosbag2 recording (mcap or sqlite3; a sequence)")
+    src.add_argument("--bag", action="append", metavar="BAG",
+                     help="rosbag2 recording (mcap or sqlite3; a sequence); repeat it, or give a folder of "
+                          "recordings, to register many at once with --out-dir (as parallel tasks, on Ray "
+                          "when it is installed)")
     p.add_argument("--list", dest="names_file", help="with --images: text file of image names to register")
     p.add_argument("--topic", help="with --bag: image topic (default: /camera/image_raw or the only image topic)")
     p.add_argument("--cameras", help="cameras.csv with the query intrinsics, by frame name (a file with a "
@@ -35,9 +38,13 @@ def register(sub) -> None:
                    help="with --track: stream seconds between a registration's frame and the frame it takes "
                         "effect at (default: the registration's measured CPU time, as in the node at 1x on an idle machine)")
     p.add_argument("--config", help="parameters YAML (config/localizer.yaml format); flags override it")
-    p.add_argument("--out", required=True, help="output poses.csv")
+    p.add_argument("--out", help="output poses.csv (one source)")
+    p.add_argument("--out-dir", metavar="DIR",
+                   help="with several --bag (or a folder of recordings): one DIR/<recording>.csv each")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     LocalizerConfig.add_arguments(p)
+    from ..parallel import add_arguments
+    add_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -60,6 +67,22 @@ def run(args) -> int:
     cameras = read_cameras_csv(args.cameras) if args.cameras else None
     if cameras is not None and not cameras and not args.images:
         raise CliError(f"{args.cameras}: lists no camera (header only): no intrinsics for any frame")
+    if args.bag:
+        from ..registration import find_recordings
+        bags = find_recordings(args.bag)
+        if args.out_dir:
+            if args.out:
+                raise CliError("--out and --out-dir exclude each other")
+            if args.track_latency is not None and (not args.track or args.track_latency < 0):
+                raise CliError("--track-latency goes with --track and must be >= 0")
+            return _run_many(args, cfg, bags, cameras)
+        if len(bags) > 1:
+            raise CliError(f"{len(bags)} recordings: give --out-dir DIR (one poses file each)")
+        args.bag = str(bags[0])
+    if args.out_dir:
+        raise CliError("--out-dir goes with --bag (several recordings)")
+    if not args.out:
+        raise CliError("give --out FILE (poses.csv)")
     if args.images:
         names = list_images(args.images, args.names_file)
         if cameras is not None and len(cameras) != 1:   # a single row applies to every frame
@@ -98,4 +121,23 @@ def run(args) -> int:
               f"{by['gated']} gated, {by['lost']} lost, {by['pruned']} pruned) -> {args.out}")
     else:
         print(f"registered {n}/{len(rows)} frames -> {args.out}")
+    return 0
+
+
+def _run_many(args, cfg, bags, cameras) -> int:
+    from ..parallel import executor_from_args
+    from ..registration import register_recordings
+    try:
+        executor = executor_from_args(args)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    try:
+        summary = register_recordings(cfg, bags, args.out_dir, executor, topic=args.topic, cameras=cameras,
+                                      overwrite=args.overwrite, track=args.track,
+                                      track_latency=args.track_latency)
+    finally:
+        executor.close()
+    for name, (n, total) in summary.items():
+        print(f"{name}: registered {n}/{total} frames")
+    print(f"{len(summary)} recordings -> {args.out_dir}")
     return 0

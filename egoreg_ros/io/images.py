@@ -12,20 +12,26 @@ IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".pgm", ".
 
 def read_gray(path) -> np.ndarray:
     """Read an image as 8-bit grey; raise InputError if missing, empty or corrupt."""
-    import cv2
     path = Path(path)
     if not path.is_file():
         raise InputError(f"image not found: {path}")
-    data = np.fromfile(str(path), dtype=np.uint8)
+    return decode_gray(np.fromfile(str(path), dtype=np.uint8), path)
+
+
+def decode_gray(data, where) -> np.ndarray:
+    """Encoded image bytes (a file's content) -> 8-bit grey; InputError (naming ``where``) if
+    empty or corrupt. ``read_gray`` and the map build's extraction tasks decode through it."""
+    import cv2
+    data = np.frombuffer(data, np.uint8) if isinstance(data, (bytes, bytearray, memoryview)) else data
     if data.size == 0:
-        raise InputError(f"image file is empty: {path}")
+        raise InputError(f"image file is empty: {where}")
     try:
         img = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE)
     except cv2.error as exc:   # e.g. a header claiming 100000x100000 pixels (OpenCV's size limit)
         reason = "image too large" if "MAX_IMAGE_PIXELS" in str(exc) else "cannot decode image"
-        raise InputError(f"{reason} (its header may be corrupt): {path}") from None
+        raise InputError(f"{reason} (its header may be corrupt): {where}") from None
     if img is None or img.size == 0:
-        raise InputError(f"cannot decode image (corrupt or unsupported format): {path}")
+        raise InputError(f"cannot decode image (corrupt or unsupported format): {where}")
     return img
 
 
