@@ -102,6 +102,7 @@ def test_map_build_bad_inputs(tmp_path, photos):
     assert not (tmp_path / "m").exists() and not list(tmp_path.glob(".m.*"))
 
 
+@pytest.mark.slow
 def test_register_with_absent_partial_or_old_map(tmp_path, tiny_map, photos):
     out = tmp_path / "p.csv"
     assert_clean_error(egoreg("register", "--map", tmp_path / "nomap", "--images", photos, "--out", out), "map not found")

@@ -3,6 +3,7 @@ checked against ground truth built independently (scipy rotations, Monte Carlo).
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from scipy.spatial.transform import Rotation
 
 from egoreg_ros.pose import frames as F
@@ -32,6 +33,7 @@ def test_base_pose_from_the_camera_pose_matches_ground_truth():
     assert (got.inv() * R_mb).magnitude() < 1e-12
 
 
+@pytest.mark.slow
 def test_base_covariance_matches_monte_carlo():
     R_mb, p_mb, R_bc, t_bc = _rig(1)
     R_mc = R_mb * R_bc

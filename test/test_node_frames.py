@@ -31,6 +31,7 @@ def vga_bag(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("qos", ["best_effort", "reliable"])
 def test_vga_frames_reach_the_front_end_with_default_parameters(vga_bag, qos):
     run = H.run_fake_replay(vga_bag, {"max_registration_rate": 0.0}, H.allocate_domain_id(), play_qos=qos,

@@ -120,6 +120,7 @@ def test_wrong_conventions_fail_the_same_thresholds(monte_carlo):
         assert not _passes(cov["map"], published / cauchy_covariance_factor(sigma))
 
 
+@pytest.mark.slow
 def test_transform_is_the_linearisation_of_the_pose_inversion():
     """Sample pycolmap tangent vectors from a known covariance, invert each pose exactly, compare."""
     rng = np.random.default_rng(5)

@@ -554,6 +554,7 @@ def test_a_dying_render_worker_does_not_hang_the_generator(monkeypatch, caplog):
     assert "died" in caplog.text
 
 
+@pytest.mark.slow
 def test_site_is_deterministic_for_a_seed_and_has_its_buildings_and_times_of_day(tmp_path):
     """``egoreg synth --photos N --facades M``: the same files whatever the worker count;
     M buildings besides the palace, each photo sees a facade and has one of the times of day."""
