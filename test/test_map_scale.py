@@ -72,13 +72,14 @@ def test_resume_recomputes_nothing_finished(synthetic_scene, synthetic_map, tmp_
     assert w["match"] == {"pairs_reused": pairs - last, "pairs_computed": last}
     # the resumed build is the uninterrupted one: same registered images, cameras and 3D points
     # up to COLMAP's multi-threaded mapping, which varies between identical runs by a few points
-    # (2951 vs 2953 seen on two fresh builds of this scene)
+    # (2951 vs 2953 seen on two fresh builds of this scene) and camera centres by up to 2.2 cm
+    # (CI, this ~20 m scene): 5 cm bounds it; a resume that mixed or lost work is far off
     ref = LocalizationMap(synthetic_map)
     assert sorted(m.cameras) == sorted(ref.cameras)
     assert abs(len(m.point_ids) - len(ref.point_ids)) <= 0.01 * len(ref.point_ids), (len(m.point_ids),
                                                                                      len(ref.point_ids))
     for name in ref.cameras:
-        assert np.linalg.norm(m.cameras[name].center - ref.cameras[name].center) < 5e-3
+        assert np.linalg.norm(m.cameras[name].center - ref.cameras[name].center) < 0.05
     # resuming a finished-but-kept work folder recomputes nothing at all
     shutil.rmtree(out)
     build_map(synthetic_scene / "images", out, cameras_csv=cams, align_csv=cams,
