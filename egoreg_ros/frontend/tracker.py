@@ -125,9 +125,7 @@ def residual_sigma_px(points2d: np.ndarray, points3d: np.ndarray, camera: Camera
     n = len(points2d)
     if n < 4:
         return float("nan")
-    R = quat_to_rotmat(qvec)
-    xc = np.asarray(points3d, np.float64) @ R.T + np.asarray(tvec, np.float64)
-    uv = (xc[:, :2] / xc[:, 2:3]) * [camera.fx, camera.fy] + [camera.cx, camera.cy]
+    uv, _ = camera.with_pose(qvec, tvec).project(points3d)
     r2 = float(np.sum((uv - np.asarray(points2d, np.float64)) ** 2))
     return float(np.sqrt(r2 / max(1, 2 * n - 6)))
 
