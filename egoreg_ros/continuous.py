@@ -396,6 +396,11 @@ class ContinuousLocalizer:
         ids = np.asarray(res.inlier_point_ids, np.int64)
         corr = Correspondences(job.seq, np.asarray(res.inlier_points2d, np.float32),
                                self.localizer.map.xyz(ids), ids)
+        # the tracker keeps max_points of them: carry twice that (evenly over the inliers, some
+        # die on the way), not all of a registration's 800-1000 inliers (the carry's cost)
+        cap = 2 * self.tracker.params.max_points
+        if len(corr) > cap:
+            corr = corr.subset(np.unique(np.linspace(0, len(corr) - 1, cap).round().astype(int)))
         carried = self.tracker.carry_forward(corr)
         if carried is None:
             return False

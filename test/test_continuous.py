@@ -182,6 +182,26 @@ def test_tracking_lost_on_a_blank_frame_then_recovered_by_the_next_registration(
     assert out.source == "registered" and _err(out, gt) < 0.15
 
 
+def test_a_reseed_carries_at_most_twice_the_tracked_set(localizer, walk):
+    """The carry costs per point and frame: a registration's 800-1000 inliers are thinned to
+    2 x track_max_points (evenly over them) before they are carried, the tracker keeps
+    track_max_points of them."""
+    _, gt, frames = walk
+    cfg = LocalizerConfig(map_path=localizer.config.map_path, method="sift", track_max_points=20)
+    cl = ContinuousLocalizer(localizer, cfg)
+    sizes = []
+    carry = cl.tracker.carry_forward
+
+    def counting_carry(corr, until_seq=None):
+        sizes.append(len(corr))
+        return carry(corr, until_seq)
+    cl.tracker.carry_forward = counting_carry
+    outs = _run_until_tracking(cl, frames, gt, 12)
+    assert outs[-1].has_pose
+    assert sizes and max(sizes) <= 40, sizes
+    assert len(cl.tracker.points) <= 20
+
+
 def test_a_registration_carried_to_a_pose_out_of_its_reach_is_gated(localizer, walk):
     """A carry that goes wrong (here: the carried 2D-3D set shifted by 3 m; a few wrong tracks
     through a head turn's blur can do the same): the first pose after the re-seed is checked

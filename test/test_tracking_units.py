@@ -219,3 +219,41 @@ def test_blas_threads_are_limited_at_run_time_unless_the_user_chose():
     _, kept = json.loads(subprocess.run([sys.executable, "-c", code], env={**env, "OPENBLAS_NUM_THREADS": "2"},
                                         capture_output=True, text=True, check=True).stdout)
     assert set(kept.values()) == {2}
+
+
+def _texture(h=120, w=160, seed=3):
+    import cv2
+    rng = np.random.default_rng(seed)
+    return cv2.GaussianBlur((rng.random((h, w)) * 255).astype(np.uint8), (0, 0), 1.5)
+
+
+def test_carry_forward_catches_up_with_frames_pushed_while_it_runs():
+    """The worker's carry reaches the newest frame even when the camera thread pushed frames
+    during it, so the camera thread is left at most one frame to carry (it once carried 10-20
+    frames of 800 points itself: 0.1-0.6 s per re-seed on the camera callback). Frames are a
+    texture shifted 1 px right per frame: the carried points move with it."""
+    from egoreg_ros.frontend.tracker import Correspondences, PoseTracker
+    tex = _texture(160, 220)
+    frame = lambda k: np.ascontiguousarray(tex[20:140, 30 - k:190 - k])   # noqa: E731  (content moves +k px)
+    tr = PoseTracker()
+    for k in range(3):
+        tr._history.append((k, frame(k)))
+    pts = np.array([[50.0, 40.0], [80.0, 60.0], [110.0, 80.0], [60.0, 90.0]], np.float32)
+    corr = Correspondences(0, pts, np.zeros((4, 3)), np.arange(4))
+    track = tr._track_points
+    pushed = []
+
+    def track_while_frames_arrive(src, dst, c, seq):
+        if len(pushed) < 4:              # the camera thread pushes frames 3..6 meanwhile
+            k = 3 + len(pushed)
+            tr._history.append((k, frame(k)))
+            pushed.append(k)
+        return track(src, dst, c, seq)
+    tr._track_points = track_while_frames_arrive
+    out = tr.carry_forward(corr)
+    assert out.seq == 6 == tr.newest_seq
+    np.testing.assert_allclose(out.points2d, pts + [6.0, 0.0], atol=0.2)
+    # with until_seq it stops there, whatever arrives
+    out2 = tr.carry_forward(corr, until_seq=2)
+    assert out2.seq == 2
+    np.testing.assert_allclose(out2.points2d, pts + [2.0, 0.0], atol=0.2)

@@ -205,21 +205,29 @@ class PoseTracker:
 
     def carry_forward(self, corr: Correspondences, until_seq: int | None = None) -> Correspondences | None:
         """``corr`` tracked from its frame to the newest frame in the history (or ``until_seq``);
-        None if its frame has left the history. Safe to call from another thread."""
-        frames = self.history_snapshot()
-        seqs = [s for s, _ in frames]
-        if corr.seq not in seqs:
-            return None
-        i = seqs.index(corr.seq)
-        end = len(frames) - 1 if until_seq is None else (seqs.index(until_seq) if until_seq in seqs else -1)
-        if end < i:
-            return None
+        None if its frame has left the history. Safe to call from another thread.
+
+        Without ``until_seq`` it catches up: frames that arrive while it tracks are tracked too,
+        until it has reached the newest one, so the camera thread's :meth:`push` has at most the
+        frame of that moment left to carry (it once had 10-20 frames of 800 points: 0.1-0.6 s)."""
         pts = corr
-        for j in range(i + 1, end + 1):
-            pts = self._track_points(frames[j - 1][1], frames[j][1], pts, frames[j][0])
-            if len(pts) == 0:
-                break
-        return pts
+        while True:
+            frames = self.history_snapshot()
+            seqs = [s for s, _ in frames]
+            if pts.seq not in seqs:
+                return None
+            i = seqs.index(pts.seq)
+            end = len(frames) - 1 if until_seq is None else (seqs.index(until_seq) if until_seq in seqs else -1)
+            if end < i:
+                return None
+            if end == i:
+                return pts
+            for j in range(i + 1, end + 1):
+                pts = self._track_points(frames[j - 1][1], frames[j][1], pts, frames[j][0])
+                if len(pts) == 0:
+                    return pts
+            if until_seq is not None:
+                return pts
 
     def reseed(self, corr: Correspondences, qvec, tvec, replace: bool = False) -> None:
         """Hand over correspondences (already carried forward) with the pose of their frame;
