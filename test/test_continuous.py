@@ -299,3 +299,18 @@ def test_coverage_outside_turns_counts_turn_frames_only_when_they_have_a_pose():
     assert s["coverage_registrable"] == pytest.approx(4 / 6)          # 2, 3, 5 (posed in the turn), 7, 8, 9
     assert np.isnan(continuous_stats(rows, gt)["coverage_registrable"])
     assert s["over_1m"] == 0 and s["tracked_median_m"] == 0.0
+
+
+def test_bench_track_plays_the_walk_through_the_node_threads(localizer, walk):
+    """`egoreg bench track`'s player: the camera thread as the node runs it, registrations in the
+    worker thread; its counts agree with the stream (timings are reported, not asserted)."""
+    from egoreg_ros.benchmarks.track import play
+    _, gt, frames = walk
+    cfg = LocalizerConfig(map_path=localizer.config.map_path, method="sift", track=True)
+    out = play(localizer, cfg, [(f.name, f.image) for f in frames], gt, fps=30.0)
+    assert out["frames"] == len(frames)
+    assert out["registrations"] >= 1
+    assert 0 < out["poses"] < len(frames)
+    assert out["tracking_ms"]["median"] is not None and out["callback_ms"]["max"] is not None
+    alone = play(localizer, cfg, [(f.name, f.image) for f in frames], gt, fps=30.0, register=False)
+    assert alone["poses"] == 0 and alone["registrations"] == 0 and alone["tracking_ms"]["median"] is None

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import importlib
 
-_BENCHMARKS = ["register", "match", "study", "pruning", "replay", "continuous", "soak", "speed", "synth", "scale",
+_BENCHMARKS = ["register", "match", "study", "pruning", "replay", "continuous", "track", "soak", "speed", "synth", "scale",
                "xfeat_pairs", "xfeat_speed", "xfeat_retrieval", "xfeat_triangulation", "disk_lg"]
 
 

@@ -26,7 +26,7 @@ finishes. The tracker gives a pose for *every* camera frame in between:
 Cost, per 640x480 frame (the camera callback's budget): LK of ``max_points`` (150) points
 forward and back with a 15x15 window over 3 pyramid levels, plus the PnP (~1 ms); the
 normalised image is the one the front end already computed for the window when the frame
-is kept. ``egoreg bench track`` measures it.
+is kept. ``egoreg bench track`` measures it, with a registration running in a worker thread.
 
 No ROS, no threads of its own: :meth:`push` runs on the caller's (camera) thread;
 :meth:`carry_forward` may run on another thread (it reads an immutable copy of the history),
