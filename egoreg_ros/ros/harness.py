@@ -197,7 +197,7 @@ class PoseCollector:
 
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
+        rclpy.init(args=[], context=self.context, domain_id=domain_id)   # not this process's argv (a bench flag like compressed:=true read as a remap)
         self.node = rclpy.create_node("ar_app_stand_in", context=self.context)
         self.lock = threading.Lock()
         self.poses: list[ReceivedPose] = []
@@ -212,7 +212,10 @@ class PoseCollector:
         self.node.create_subscription(PoseWithCovarianceStamped, self.pose_topic, self._on_pose, reliable)
         self.node.create_subscription(PathMsg, f"/{node_name}/path", self._on_path, latched)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, reliable)
-        self.node.create_subscription(PoseStamped, "/ground_truth", self._on_gt, reliable)
+        # best effort: matches the player whichever reliability it plays with (a reliable
+        # subscription never hears a best-effort player: no errors could be scored)
+        any_player = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
+        self.node.create_subscription(PoseStamped, "/ground_truth", self._on_gt, any_player)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._thread = threading.Thread(target=self._spin, daemon=True)
