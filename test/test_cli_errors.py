@@ -144,3 +144,15 @@ def test_register_cameras_file_missing_a_frame(tmp_path, tiny_map, photos):
 
 def test_eval_bad_inputs(tmp_path):
     assert_clean_error(egoreg("eval", "--gt", tmp_path / "gt.csv", tmp_path / "p.csv"), "not found")
+
+
+def test_register_frame_rate_errors(tmp_path, tiny_map, photos):
+    """--fps stamps an image folder's frames; a bad value or a damaged sequence.json beside the
+    folder (where `egoreg pruning make-variants` records a sequence's rate) is a one-line error."""
+    out = tmp_path / "p.csv"
+    assert_clean_error(egoreg("register", "--map", tiny_map, "--images", photos, "--sequence", "--fps", "-5",
+                              "--out", out), "--fps must be positive")
+    (photos.parent / "sequence.json").write_text("{not json")
+    assert_clean_error(egoreg("register", "--map", tiny_map, "--images", photos, "--sequence", "--out", out),
+                       "sequence.json: not a JSON object")
+    assert not out.exists()

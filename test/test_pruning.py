@@ -254,3 +254,45 @@ def test_default_model_is_shipped_and_loads():
     assert still.keep and still.reason == "stable", still
     jump = pruner.update(tex[11:251, 11:331])
     assert not jump.keep and jump.reason.startswith("unstable"), jump
+
+
+# ---------------------------------------------------------------- v2: photometric and frame-rate robustness
+def test_flow_is_expressed_per_nominal_frame_interval():
+    """Features of a pair 0.1 s apart (10 Hz) are those of the same flow divided by 3 (the
+    nominal interval is 1/30 s), computed here independently from the flow field."""
+    tex = procedural_texture(300, 400, np.random.default_rng(7))
+    a, b = tex[:240, :320], tex[6:246, 9:329]
+    flow = P.farneback_flow(P.flow_input(a), P.flow_input(b))
+    x10 = P.pruning_features(a, b, dt=0.1)
+    np.testing.assert_allclose(x10[:144], P.flow_histograms(flow / 3.0), atol=1e-6)
+    np.testing.assert_allclose(P.pruning_features(a, b)[:144], P.flow_histograms(flow), atol=1e-6)
+    np.testing.assert_allclose(P.pruning_features(a, b, dt=1 / 30)[:144], P.flow_histograms(flow), atol=1e-6)
+    assert P.interval_scale(None) == 1.0 and P.interval_scale(0.0) == 1.0 and P.interval_scale(-1) == 1.0
+    assert P.interval_scale(10.0) == 1 / P.MAX_RATE_SCALE and P.interval_scale(1e-4) == P.MAX_RATE_SCALE
+
+
+def test_pruner_takes_the_interval_from_the_stamps(tmp_path):
+    still_vs_fast_model().save(tmp_path / "m.npz")
+    pruner = P.FramePruner(tmp_path / "m.npz")
+    tex = procedural_texture(300, 400, np.random.default_rng(8))
+    a, b = tex[:240, :320], tex[4:244, 6:326]
+    pruner.update(a, 5.0)
+    pruner.update(b, 5.2)                        # 0.2 s later: flow / 6
+    np.testing.assert_allclose(pruner.last_features, P.pruning_features(a, b, dt=0.2), atol=1e-6)
+    pruner.reset()
+    pruner.update(a)
+    pruner.update(b)                             # no stamps: nominal interval
+    np.testing.assert_allclose(pruner.last_features, P.pruning_features(a, b), atol=1e-6)
+
+
+def test_flow_input_removes_brightness_and_gain():
+    """The flow sees the local-contrast image: a frame at a quarter of the brightness (a
+    night exposure) gives nearly the same flow input, so nearly the same motion features."""
+    tex = procedural_texture(300, 400, np.random.default_rng(9)).astype(np.float32)
+    a, b = tex[:240, :320], tex[3:243, 2:322]
+    dark = lambda x: np.clip(np.rint(x * 0.25), 0, 255).astype(np.uint8)   # noqa: E731
+    day = P.pruning_features(a.astype(np.uint8), b.astype(np.uint8))[:144]
+    night = P.pruning_features(dark(a), dark(b))[:144]
+    raw_flow = lambda u, v: P.flow_histograms(P.farneback_flow(P.downscale_long_side(u), P.downscale_long_side(v)))  # noqa: E731
+    raw_gap = np.abs(raw_flow(a.astype(np.uint8), b.astype(np.uint8)) - raw_flow(dark(a), dark(b))).sum()
+    assert np.abs(day - night).sum() < 0.5 * raw_gap

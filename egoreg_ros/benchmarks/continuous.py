@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import LocalizerConfig
+from . import VIDEO_FPS
 
 log = logging.getLogger(__name__)
 
@@ -68,7 +69,7 @@ def _streams(scene: Path):
     gt = read_cameras_csv(scene / "cameras.csv")
     scored = {n for n in names if n not in set(map_names) and n in gt}
     return [(scene.name, scene, scene / "cameras.csv", map_names, scored)], scene / "images", \
-        scene / "cameras.csv", map_names, 10.0
+        scene / "cameras.csv", map_names, VIDEO_FPS
 
 
 def _map_for(scene: Path, work: Path, photos: Path, cams: Path, map_names, kinds, xfeat_matcher: str) -> Path:

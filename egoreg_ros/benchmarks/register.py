@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..config import LocalizerConfig
+from . import VIDEO_FPS
 
 log = logging.getLogger(__name__)
 
@@ -37,6 +38,8 @@ def register(sub) -> None:
                    help="the scene is a video: every frame feeds the front end (pruning, KLT window), "
                         "the queries are registered (implied by sp_temp)")
     p.add_argument("--pruning", action="store_true", help="enable frame pruning (off: every query is scored)")
+    p.add_argument("--fps", type=float, default=0.0,
+                   help="frame rate of the frames (default: a sequence 10 Hz, kitti-snippet-1's; photos 30)")
     p.add_argument("--max-queries", type=int, default=0, help="register only the first N queries (0: all)")
     p.add_argument("--json", help="also write the results to this JSON file")
     LocalizerConfig.add_arguments(p, only={"retrieval_top_k", "ratio", "embedding_dim", "window_length",
@@ -131,7 +134,8 @@ def run(args) -> int:
             with PoseLogWriter(out, overwrite=True) as w:
                 # a sequence: every frame of the video feeds the front end (pruning, KLT window),
                 # the queries are registered and scored; photos: the queries only
-                frames = image_folder_frames(folder, None if sequence else work / "queries.txt")
+                frames = image_folder_frames(folder, None if sequence else work / "queries.txt",
+                                             rate_hz=args.fps or (VIDEO_FPS if sequence else 30.0))
                 register_frames(loc, frames, intrinsics_lookup(gt), sequence=sequence, writer=w,
                                 register_only=set(queries) if sequence else None)
             wall = time.perf_counter() - t0

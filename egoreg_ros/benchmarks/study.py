@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import LocalizerConfig
+from . import VIDEO_FPS
 
 log = logging.getLogger(__name__)
 
@@ -53,6 +54,8 @@ def register(sub) -> None:
     p.add_argument("--grid", required=True, help="grid file (YAML: matchers, decisions), e.g. config/study.yaml")
     p.add_argument("--scene", action="append", default=[], help="photo scene folder (repeatable)")
     p.add_argument("--video", action="append", default=[], help="video scene folder (repeatable)")
+    p.add_argument("--fps", type=float, default=0.0,
+                   help="frame rate of the scenes' frames (default: video scenes 10 Hz, kitti-snippet-1's; photos 30)")
     p.add_argument("--conditions", default="night", help="comma-separated: day, night (default: night)")
     p.add_argument("--protocol", default="every2", choices=["every2", "every5"])
     p.add_argument("--methods", default="", help="only the grid's settings of these methods (comma-separated)")
@@ -182,7 +185,8 @@ def run(args) -> int:
                     rec = _Recorder(loc.matcher)
                     loc.matcher = rec
                     t0 = time.perf_counter()
-                    frames = image_folder_frames(folder, None if loc.needs_tracks else sm.work / "queries.txt")
+                    frames = image_folder_frames(folder, None if loc.needs_tracks else sm.work / "queries.txt",
+                                                 rate_hz=args.fps or (VIDEO_FPS if video else 30.0))
                     rows = register_frames(loc, frames, cams, sequence=loc.needs_tracks,
                                            register_only=set(sm.queries) if loc.needs_tracks else None)
                     match_s = {r.name: r.time_s for r in rows}

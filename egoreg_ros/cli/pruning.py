@@ -33,6 +33,8 @@ def register(sub) -> None:
                    help="which image folders of each sequence to use (default: both)")
     t.add_argument("--l2", type=float, default=1e-2, help="L2 regularisation (default: 0.01)")
     t.add_argument("--note", default="", help="extra text for the model's training note")
+    t.add_argument("--fps", type=float, default=None,
+                   help="frame rate of every sequence (default: each folder's sequence.json, else 30)")
     t.set_defaults(func=_train)
 
     e = psub.add_parser("eval", help="precision/recall (labelled) or what is kept (unlabelled)",
@@ -44,6 +46,9 @@ def register(sub) -> None:
                    help="which image folders of each sequence to use (default: both)")
     e.add_argument("--threshold", type=float, default=None, help="P(unstable) threshold (default: the model's)")
     e.add_argument("--csv", default="", metavar="FILE", help="write per-frame decisions to this CSV")
+    e.add_argument("--fps", type=float, default=None,
+                   help="frame rate of every sequence (default: each folder's sequence.json, else 30; "
+                        "kitti-snippet-1: 10)")
     e.set_defaults(func=_eval)
 
     m = psub.add_parser("make-training-data", help="render labelled head-motion sequences",
@@ -59,12 +64,30 @@ def register(sub) -> None:
     m.add_argument("--no-night", action="store_true", help="do not write images_night/")
     m.set_defaults(func=_make_data)
 
+    v = psub.add_parser("make-variants", help="night variants of sequences: dark, noisy, gamma, glare, lower rates",
+                        description="Write variants of labelled (or unlabelled) sequences: photometric "
+                                    "steps and frame-rate reductions joined by '+' (e.g. dark+noisy, "
+                                    "gamma+noisy+rate3); see egoreg_ros/synth/night_variants.py. Each "
+                                    "variant of sequence S goes to OUT/S-<variant> (night images: "
+                                    "S-night-<variant>) with images/, labels.csv, cameras.csv and "
+                                    "sequence.json (its fps).")
+    v.add_argument("--sequences", nargs="+", required=True, metavar="DIR", help="sequence folders")
+    v.add_argument("--out", required=True, metavar="DIR")
+    v.add_argument("--variants", nargs="+", required=True, metavar="SPEC",
+                   help="e.g. dark+noisy gamma+noisy glare+noisy+rate2 rate3")
+    v.add_argument("--images", choices=("day", "night", "both"), default="both",
+                   help="which image folders of each sequence (default: both)")
+    v.add_argument("--fps", type=float, default=None, help="source frame rate (default: sequence.json, else 30)")
+    v.add_argument("--seed", type=int, default=0, help="noise and glare seed (default: 0)")
+    v.set_defaults(func=_make_variants)
+
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
 # ---------------------------------------------------------------- train
 def sequence_features(seq):
-    """(X, y) of one labelled sequence: features of every frame but the first (it has no flow)."""
+    """(X, y) of one labelled sequence: features of every frame but the first (it has no flow),
+    the frames ``1 / seq.fps`` apart."""
     from ..frontend.pruning import pruning_features
     from ..io.labels import iter_frames
     X, y, prev = [], [], None
@@ -72,7 +95,7 @@ def sequence_features(seq):
         if prev is not None:
             if prev.shape != img.shape:
                 raise CliError(f"{seq.image_dir}: {name} differs in size from the frame before it")
-            X.append(pruning_features(prev, img))
+            X.append(pruning_features(prev, img, 1.0 / seq.fps))
             y.append(seq.labels[name].unstable)
         prev = img
     return np.array(X, dtype=np.float64).reshape(-1, 145), np.array(y, dtype=np.int64)
@@ -82,7 +105,7 @@ def _train(args) -> int:
     from ..frontend.pruning import LinearClassifier, N_FEATURES
     from ..io.labels import find_sequences
     from ..eval.pruning import precision_recall
-    seqs = find_sequences(args.sequences, args.images, require_labels=True)
+    seqs = find_sequences(args.sequences, args.images, require_labels=True, fps=args.fps)
     Xs, ys, parts = [], [], []
     for seq in seqs:
         t0 = time.perf_counter()
@@ -116,8 +139,8 @@ def evaluate(seqs, model_path=None, threshold=None, size=None):
     for seq in seqs:
         pruner = FramePruner(model_path or None, threshold)
         rows, times = [], []
-        for name, img in iter_frames(seq, size):
-            d = pruner.update(img)
+        for i, (name, img) in enumerate(iter_frames(seq, size)):
+            d = pruner.update(img, i / seq.fps)
             rows.append((name, d))
             if d.reason != "first frame":
                 times.append(pruner.last_seconds)
@@ -130,7 +153,7 @@ def _eval(args) -> int:
     from ..eval.pruning import precision_recall
     if args.threshold is not None and not 0.0 < args.threshold < 1.0:
         raise CliError(f"--threshold must be in (0, 1), got {args.threshold}")
-    seqs = find_sequences(args.sequences, args.images)
+    seqs = find_sequences(args.sequences, args.images, fps=args.fps)
     results = evaluate(seqs, args.model, args.threshold)
     all_t, all_p, all_times = [], [], []
     csv_lines = ["sequence,name,keep,score,reason,unstable"]
@@ -192,4 +215,29 @@ def _make_data(args) -> int:
         n_u = sum(l.unstable for l in labels)
         print(f"{out / f'pr-seed{seed}'}: {len(labels)} frames, {n_u} unstable, source {source} "
               f"({time.perf_counter() - t0:.0f} s)")
+    return 0
+
+
+# ---------------------------------------------------------------- night variants
+def _make_variants(args) -> int:
+    from ..io.files import InputError
+    from ..io.labels import find_sequences
+    from ..synth.night_variants import parse_variant, write_variant
+    try:
+        for spec in args.variants:
+            parse_variant(spec)
+        seqs = find_sequences(args.sequences, args.images, fps=args.fps)
+    except InputError as exc:
+        raise CliError(str(exc)) from None
+    out = Path(args.out)
+    for seq in seqs:
+        folder = seq.image_dir.parent
+        for spec in args.variants:
+            dest = out / f"{seq.name.replace('/', '-')}-{spec}"
+            if dest.exists() and any(dest.iterdir()):
+                raise CliError(f"{dest} exists and is not empty")
+            t0 = time.perf_counter()
+            n = write_variant(seq, dest, spec, seed=args.seed, cameras_csv=folder / "cameras.csv")
+            print(f"{dest}: {n} frames of {seq.name} ({spec}, {seq.fps / parse_variant(spec).fps_step:g} Hz, "
+                  f"{time.perf_counter() - t0:.0f} s)")
     return 0

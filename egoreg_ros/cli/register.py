@@ -30,6 +30,9 @@ def register(sub) -> None:
     p.add_argument("--sequence", action="store_true",
                    help="with --images: the images are consecutive video frames (pruning + KLT window); "
                         "implied for --video, --bag and by --method sp_temp")
+    p.add_argument("--fps", type=float, default=None,
+                   help="with --images: the frames' rate in Hz, for their stamps (pruning reads the flow "
+                        "per 1/30 s, tracking gates by time; default: the folder's sequence.json, else 30)")
     p.add_argument("--track", action="store_true",
                    help="continuous localization, as the node does it: a pose for every frame (tracking between "
                         "registrations, gated registrations); poses.csv gets a row per frame with its source "
@@ -92,7 +95,13 @@ def run(args) -> int:
                                f"image(s): {', '.join(missing[:5])}")
     localizer = Localizer(cfg)
     if args.images:
-        frames = image_folder_frames(args.images, args.names_file)
+        from pathlib import Path
+
+        from ..io.labels import sequence_fps
+        rate = args.fps if args.fps else sequence_fps(Path(args.images).parent)
+        if not rate > 0:
+            raise CliError(f"--fps must be positive, got {args.fps}")
+        frames = image_folder_frames(args.images, args.names_file, rate_hz=rate)
         sequence = args.sequence or localizer.needs_tracks
     elif args.video:
         frames, sequence = video_frames(args.video), True

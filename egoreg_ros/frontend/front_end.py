@@ -89,7 +89,7 @@ class FrontEnd:
         gray = to_gray(gray)
         index = self.frames
         self.frames += 1
-        decision = self.pruner.update(gray) if self.pruner is not None else _KEPT_UNCLASSIFIED
+        decision = self.pruner.update(gray, stamp) if self.pruner is not None else _KEPT_UNCLASSIFIED
         if not decision.keep:
             decision = self._fallback(decision, index if stamp is None else stamp, stamp is None)
         prepared = self.window.prepare(gray) if (self.prepare_all or decision.keep) else None

@@ -3,9 +3,23 @@
 Per frame, a 145-value descriptor of apparent motion and blur:
 
 * Farneback optical flow from the previous frame to this one, computed on both frames
-  downscaled so that the longer side is :data:`FLOW_LONG_SIDE` (= 160) pixels: the paper
+  area-downscaled so that the longer side is :data:`FLOW_LONG_SIDE` (= 160) pixels (the paper
   fixes no resolution and full-resolution Farneback costs far more than a 30 Hz frame
-  budget (at 640x480 on this machine: ~4 ms at 160x120, ~18 ms at 320x240).
+  budget: at 640x480 on this machine ~4 ms at 160x120, ~18 ms at 320x240; averaging 4x4
+  pixels also divides sensor noise by 4), then denoised and normalised (:func:`flow_input`: a
+  sigma-1 Gaussian, then the frame's own mean and standard deviation mapped to 128 and 40):
+  Farneback's constant-brightness model fails on raw night frames (dark, noisy, gamma, glare,
+  exposure changing between frames), where the v1 features (raw downscaled frames) judged
+  steady frames "unstable: motion" (a held-out night drive: 32 of 51; kitti-snippet-1 night
+  with gamma 2.2 and noise: 11 of 51) and missed most head turns of dark noisy frames. A local
+  normalisation (the window's 7x7 mean/std) was tried too and lost precision by day: it
+  turns flat areas' noise into texture (config/PRUNING.md has the comparison).
+* The flow is expressed per nominal frame interval (:data:`NOMINAL_FRAME_INTERVAL_S`, 1/30 s):
+  multiplied by 1/30 s over the actual interval between the two frames when their stamps are
+  known (the factor bounded to [1/4, 4]), so a 10 Hz camera's flow reads as the same head
+  speed as a 30 Hz one's, not three times faster (blur, what pruning is for, follows the speed;
+  a v1 model saw kitti-snippet-1 subsampled to 5 Hz as fast motion). Without stamps the frames
+  are taken to be 1/30 s apart.
 * The frame split into a 3x3 grid. Per cell, in row-major cell order (top-left,
   top-middle, ..., bottom-right), 16 values:
   - 8: histogram of the flow magnitude, as the fraction of the cell's pixels per bin.
@@ -20,8 +34,10 @@ Per frame, a 145-value descriptor of apparent motion and blur:
   That is values [16 c : 16 c + 8] = magnitude bins and [16 c + 8 : 16 c + 16] = orientation
   bins of cell c, 144 in all.
 * Value 144: the Crete-Roffet no-reference blur measure (:func:`blur_measure`) of the frame
-  at (at most) :data:`BLUR_LONG_SIDE` = 640 px on its longer side: blur is measured in pixels,
-  so a fixed resolution keeps the value comparable across cameras (and bounds its cost).
+  at (at most) :data:`BLUR_LONG_SIDE` = 320 px on its longer side: blur is measured in pixels,
+  so a fixed resolution keeps the value comparable across cameras (and bounds its cost); v1
+  measured it at 640 px, where a night frame's sensor noise reads as sharpness (the area
+  downscale halves it).
 
 A linear one-vs-all classifier (:class:`LinearClassifier`: L2-regularised logistic
 regression on standardised features, fitted with scipy) turns them into P(unstable);
@@ -40,17 +56,22 @@ import numpy as np
 from ..io.files import InputError
 
 FLOW_LONG_SIDE = 160
+FLOW_DENOISE_SIGMA = 1.0          # Gaussian sigma (pixels at FLOW_LONG_SIDE) before the normalisation
+NOMINAL_FRAME_INTERVAL_S = 1.0 / 30.0
+MAX_RATE_SCALE = 4.0              # the interval scaling of the flow is bounded to [1/4, 4]
 GRID = 3
 N_BINS = 8
 MAGNITUDE_EDGES = np.array([0.0, 1 / 400, 1 / 200, 1 / 100, 1 / 50, 1 / 25, 2 / 25, 4 / 25, np.inf])
 # Farneback: pyr_scale, levels, winsize, iterations, poly_n, poly_sigma, flags
 FARNEBACK_PARAMS = (0.5, 3, 15, 3, 5, 1.2, 0)
 BLUR_FILTER_TAPS = 9  # Crete-Roffet's strong low-pass filter: 1/9 [1 ... 1]
-BLUR_LONG_SIDE = 640
+BLUR_LONG_SIDE = 320
 N_FLOW_FEATURES = GRID * GRID * 2 * N_BINS  # 144
 N_FEATURES = N_FLOW_FEATURES + 1            # 145
 # Written into every model: a model trained on other features is refused at load time.
-FEATURE_SPEC = (f"pruning-v1 flow=farneback{FARNEBACK_PARAMS} long_side={FLOW_LONG_SIDE} "
+FEATURE_SPEC = (f"pruning-v2 flow=farneback{FARNEBACK_PARAMS} long_side={FLOW_LONG_SIDE} "
+                f"input=gauss{FLOW_DENOISE_SIGMA:g}+global_meanstd(128,40) per_interval={NOMINAL_FRAME_INTERVAL_S:.6f}s"
+                f"(bound {MAX_RATE_SCALE:g}) "
                 f"grid={GRID} bins={N_BINS} mag_edges=doubling(1/400..4/25)/long_side "
                 f"orient=centred45 blur=crete-roffet{BLUR_FILTER_TAPS}@{BLUR_LONG_SIDE}")
 MODEL_FORMAT_VERSION = 1
@@ -78,6 +99,23 @@ def downscale_long_side(gray: np.ndarray, long_side: int = FLOW_LONG_SIDE) -> np
     if s >= 1.0:
         return gray
     return cv2.resize(gray, (max(1, round(w * s)), max(1, round(h * s))), interpolation=cv2.INTER_AREA)
+
+
+def flow_input(gray: np.ndarray) -> np.ndarray:
+    """The frame as the flow sees it: area-downscaled to :data:`FLOW_LONG_SIDE`, a Gaussian of
+    :data:`FLOW_DENOISE_SIGMA`, then its mean and standard deviation (+2 grey levels, so a
+    uniform frame stays flat) mapped to 128 and 40, 8-bit."""
+    x = cv2.GaussianBlur(downscale_long_side(gray).astype(np.float32), (0, 0), FLOW_DENOISE_SIGMA)
+    mean, std = cv2.meanStdDev(x)
+    return np.clip((x - float(mean[0, 0])) * (40.0 / (float(std[0, 0]) + 2.0)) + 128.0, 0, 255).astype(np.uint8)
+
+
+def interval_scale(dt: float | None) -> float:
+    """The factor that turns a flow over ``dt`` seconds into a flow per nominal frame interval
+    (1 when ``dt`` is unknown or not positive), bounded to [1/MAX_RATE_SCALE, MAX_RATE_SCALE]."""
+    if dt is None or not np.isfinite(dt) or dt <= 0:
+        return 1.0
+    return float(np.clip(NOMINAL_FRAME_INTERVAL_S / dt, 1.0 / MAX_RATE_SCALE, MAX_RATE_SCALE))
 
 
 def farneback_flow(prev_small: np.ndarray, small: np.ndarray) -> np.ndarray:
@@ -148,16 +186,21 @@ def blur_measure(gray: np.ndarray) -> float:
     return float(out)
 
 
-def pruning_features(prev_gray: np.ndarray, gray: np.ndarray) -> np.ndarray:
-    """The 145-value pruning descriptor of ``gray`` given the previous frame ``prev_gray``."""
+def pruning_features(prev_gray: np.ndarray, gray: np.ndarray, dt: float | None = None) -> np.ndarray:
+    """The 145-value pruning descriptor of ``gray`` given the previous frame ``prev_gray``,
+    ``dt`` seconds before it (None: a nominal frame interval)."""
     prev_gray, gray = to_gray(prev_gray), to_gray(gray)
     if prev_gray.shape != gray.shape:
         raise ValueError(f"frames differ in size: {prev_gray.shape} vs {gray.shape}")
-    return _features_from_small(downscale_long_side(prev_gray), downscale_long_side(gray), gray)
+    return _features_from_small(flow_input(prev_gray), flow_input(gray), gray, dt)
 
 
-def _features_from_small(prev_small, small, gray) -> np.ndarray:
-    hist = flow_histograms(farneback_flow(prev_small, small))
+def _features_from_small(prev_small, small, gray, dt: float | None = None) -> np.ndarray:
+    flow = farneback_flow(prev_small, small)
+    scale = interval_scale(dt)
+    if scale != 1.0:
+        flow *= scale
+    hist = flow_histograms(flow)
     return np.concatenate([hist, np.float32([blur_measure(downscale_long_side(gray, BLUR_LONG_SIDE))])])
 
 
@@ -340,6 +383,7 @@ class FramePruner:
         self.threshold = self.model.threshold if threshold is None else float(threshold)
         self._prev_small: np.ndarray | None = None
         self._prev_shape: tuple | None = None
+        self._prev_stamp: float | None = None
         self.last_features: np.ndarray | None = None
         self.last_seconds = 0.0  # wall time of the last update (features + classifier)
 
@@ -347,19 +391,23 @@ class FramePruner:
         """Forget the previous frame: the next frame is treated as a first frame."""
         self._prev_small = None
         self._prev_shape = None
+        self._prev_stamp = None
         self.last_features = None
 
-    def update(self, gray: np.ndarray) -> PruneDecision:
+    def update(self, gray: np.ndarray, stamp: float | None = None) -> PruneDecision:
+        """The decision for the next frame of the stream; ``stamp`` (seconds) scales the flow to
+        the nominal frame interval when the previous frame had one too."""
         t0 = time.perf_counter()
         gray = to_gray(gray)
-        small = downscale_long_side(gray)
-        prev, prev_shape = self._prev_small, self._prev_shape
-        self._prev_small, self._prev_shape = small, gray.shape
+        small = flow_input(gray)
+        prev, prev_shape, prev_stamp = self._prev_small, self._prev_shape, self._prev_stamp
+        self._prev_small, self._prev_shape, self._prev_stamp = small, gray.shape, stamp
         if prev is None or prev_shape != gray.shape:
             self.last_features = None
             self.last_seconds = time.perf_counter() - t0
             return PruneDecision(True, 0.0, "first frame")
-        x = _features_from_small(prev, small, gray)
+        dt = None if stamp is None or prev_stamp is None else float(stamp) - float(prev_stamp)
+        x = _features_from_small(prev, small, gray, dt)
         self.last_features = x
         score = float(self.model.predict_proba(x)[0, self._unstable_col])
         if score < self.threshold:

@@ -87,6 +87,23 @@ def registrable_frames(sequence_dir, min_landmark_fraction: float = 0.3) -> list
 
 # ---------------------------------------------------------------- sequences on disk
 IMAGE_VARIANTS = {"day": "images", "night": "images_night"}
+DEFAULT_SEQUENCE_FPS = 30.0
+SEQUENCE_INFO = "sequence.json"   # optional: {"fps": ...} (egoreg pruning make-variants writes it)
+
+
+def sequence_fps(folder, default: float = DEFAULT_SEQUENCE_FPS) -> float:
+    """The frame rate of a sequence folder: its sequence.json's ``fps``, else ``default``."""
+    import json
+    path = Path(folder) / SEQUENCE_INFO
+    if not path.is_file():
+        return float(default)
+    try:
+        fps = float(json.loads(path.read_text()).get("fps", default))
+    except (OSError, ValueError, TypeError, AttributeError) as exc:
+        raise InputError(f"{path}: not a JSON object with a numeric fps ({exc})") from None
+    if not (np.isfinite(fps) and fps > 0):
+        raise InputError(f"{path}: fps must be positive, got {fps}")
+    return fps
 
 
 @dataclass
@@ -96,6 +113,7 @@ class LabelledSequence:
     image_dir: Path
     names: list[str]                   # sorted image names
     labels: dict[str, FrameLabel] | None
+    fps: float = DEFAULT_SEQUENCE_FPS  # frame rate: sequence.json's "fps" if the folder has one
 
     def unstable(self) -> np.ndarray | None:
         if self.labels is None:
@@ -103,12 +121,14 @@ class LabelledSequence:
         return np.array([self.labels[n].unstable for n in self.names], dtype=np.int64)
 
 
-def find_sequences(dirs, variant: str = "both", require_labels: bool = False) -> list[LabelledSequence]:
+def find_sequences(dirs, variant: str = "both", require_labels: bool = False,
+                   fps: float | None = None) -> list[LabelledSequence]:
     """Sequences under each of ``dirs``: a sequence folder itself (it has ``images/``), or a
     folder of sequence folders (also ``DIR/sequences/*``, the layout ``egoreg synth`` writes).
 
     ``variant``: "day" (images/), "night" (images_night/) or "both" (images_night/ where present
-    counts as a second sequence with the same labels).
+    counts as a second sequence with the same labels). ``fps``: the frame rate of every sequence
+    (default: each folder's sequence.json, else 30).
     """
     if variant not in ("day", "night", "both"):
         raise InputError(f"unknown image variant {variant!r}: choose day, night or both")
@@ -143,7 +163,8 @@ def find_sequences(dirs, variant: str = "both", require_labels: bool = False) ->
                         raise InputError(f"{labels_path}: no label for {len(missing)} image(s) of "
                                          f"{image_dir}: {', '.join(missing[:5])}")
                 name = folder.name if v == "day" else f"{folder.name}/night"
-                out.append(LabelledSequence(name, image_dir, names, labels))
+                out.append(LabelledSequence(name, image_dir, names, labels,
+                                            float(fps) if fps else sequence_fps(folder)))
     return out
 
 
