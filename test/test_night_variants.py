@@ -84,3 +84,9 @@ def test_drop_keeps_the_frame_rate(sequence, tmp_path):
     out = find_sequences([tmp_path / "d"])[0]
     assert out.names == seq.names[::2] and out.fps == 30.0
     assert parse_variant("noisy+drop3+rate2").step == 6 and parse_variant("noisy+drop3+rate2").fps_step == 2
+
+
+def test_pruning_eval_rejects_a_bad_frame_rate(sequence):
+    r = subprocess.run([sys.executable, "-m", "egoreg_ros", "pruning", "eval", "--sequences", str(sequence),
+                        "--fps", "-3"], capture_output=True, text=True)
+    assert r.returncode == 2 and "--fps must be positive" in r.stderr and "Traceback" not in r.stderr

@@ -98,9 +98,9 @@ def run(args) -> int:
         from pathlib import Path
 
         from ..io.labels import sequence_fps
-        rate = args.fps if args.fps else sequence_fps(Path(args.images).parent)
-        if not rate > 0:
+        if args.fps is not None and not args.fps > 0:
             raise CliError(f"--fps must be positive, got {args.fps}")
+        rate = args.fps or sequence_fps(Path(args.images).parent)
         frames = image_folder_frames(args.images, args.names_file, rate_hz=rate)
         sequence = args.sequence or localizer.needs_tracks
     elif args.video:

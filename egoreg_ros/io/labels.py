@@ -132,6 +132,8 @@ def find_sequences(dirs, variant: str = "both", require_labels: bool = False,
     """
     if variant not in ("day", "night", "both"):
         raise InputError(f"unknown image variant {variant!r}: choose day, night or both")
+    if fps is not None and not (np.isfinite(fps) and fps > 0):
+        raise InputError(f"--fps must be positive, got {fps}")
     out = []
     for d in dirs:
         d = Path(d)
