@@ -46,3 +46,13 @@ def test_study_on_a_tiny_grid_matches_direct_runs(synthetic_scene, tmp_path):
             assert row["median_inliers"] == (float(np.median(inl)) if inl else 0.0)
     assert correct >= 2                                        # day queries of the synthetic landmark register
     assert {r["method"] for r in res["ranking"]} == {"sift", "eq4"}
+
+
+def test_the_match_cache_key_follows_the_whole_config(tmp_path):
+    """A cached matching stage is reused only with the same resolved config: a grid line such
+    as {method: sp} means other matches once a default changes, so its key changes too."""
+    from egoreg_ros.benchmarks.study import _cache_key
+    from egoreg_ros.config import LocalizerConfig
+    key = lambda **kw: _cache_key(tmp_path, "night", LocalizerConfig(method="sp", **kw), 0.9, ["q1"])   # noqa: E731
+    assert key() == key()
+    assert key(spatial_weight=0.25) != key() and key(context_kernel_scale=2.0) != key()

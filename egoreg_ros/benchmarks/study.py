@@ -121,12 +121,14 @@ class _Recorder:
         return m
 
 
-def _cache_key(scene: Path, cond: str, setting: dict, loosest, queries) -> str:
-    """The matching stage's cache file name: scene, condition, setting, loosest ratio, queries
+def _cache_key(scene: Path, cond: str, config: LocalizerConfig, loosest, queries) -> str:
+    """The matching stage's cache file name: scene, condition, the setting's whole config (the
+    grid's fields and every default: a changed default is a new key), loosest ratio, queries
     and the package version (a code change that alters matches needs --no-cache or a new version)."""
     from .. import __version__
-    blob = json.dumps([str(scene.resolve()), cond, setting, loosest, list(queries), __version__], sort_keys=True)
-    return f"{scene.name}-{cond}-{setting['method']}-" + hashlib.sha1(blob.encode()).hexdigest()[:12]
+    blob = json.dumps([str(scene.resolve()), cond, config.to_dict(), loosest, list(queries), __version__],
+                      sort_keys=True, default=str)
+    return f"{scene.name}-{cond}-{config.method}-" + hashlib.sha1(blob.encode()).hexdigest()[:12]
 
 
 def _label(setting: dict) -> str:
@@ -172,7 +174,7 @@ def run(args) -> int:
                 loc = Localizer(replace(cfg, **stage), map=sm.lmap)
                 if loc.needs_tracks and not video:
                     continue                      # sp_temp: sequences only
-                cache = (sm.work / "study-cache" / (_cache_key(scene, cond, mset, loosest, sm.queries) + ".pkl")
+                cache = (sm.work / "study-cache" / (_cache_key(scene, cond, cfg, loosest, sm.queries) + ".pkl")
                          if not args.no_cache else None)
                 if cache is not None and cache.is_file():
                     with open(cache, "rb") as fh:
