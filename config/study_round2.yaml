@@ -40,6 +40,9 @@ matchers:
   - {method: sp_temp, window_length: 10}
   - {method: sp_temp, keep_untracked: true}
   - {method: sp_temp, window_length: 20}            # the paper's longest window
+  - {method: sp_temp, context_kernel_scale: 0.25}   # the shared kernel field that led on eq4 + sp
+  - {method: sp_temp, spatial_weight: 0.5}          # the shared S field that led on sp
+  - {method: sp_temp, context_kernel_scale: 0.25, window_length: 2}   # not one factor: the two leaders together
 decisions:
   ratio: [0.9]                                      # embedding_ratio for the embedding variants
   verify_min_inliers: [6]
