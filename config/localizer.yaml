@@ -31,8 +31,9 @@
     kernel_rule: "nn"
     # Descriptor kernel P: the rule's s^2 times this (below 1: a narrower kernel).
     kernel_scale: 1.0
-    # Context kernel R: the rule's s^2 times this.
-    context_kernel_scale: 1.0
+    # Context kernel R: the rule's s^2 times this (0.25, a 4x narrower kernel, by round 2 of the
+    # study of docs/BENCHMARKS.md; was 1).
+    context_kernel_scale: 0.25
     # Embedding graph: query-database candidates per keypoint (union of both sides' k nearest); 0:
     # every pair (dense, the paper's sums over all pairs).
     graph_k: 8
@@ -52,8 +53,8 @@
     # Context-descriptor RoI scale factor (side = 24 x scale x keypoint scale; paper: 1).
     context_roi_scale: 1.0
     # K: previous frames in the sliding window for the temporal term (window holds K+1 frames;
-    # paper: up to 20).
-    window_length: 5
+    # paper: up to 20; 2 by round 2 of the study of docs/BENCHMARKS.md, was 5).
+    window_length: 2
     # sp_temp: shorten the window to the frames through which at least this many keypoints track;
     # fewer even into the previous frame: no temporal term (sp).
     min_tracked: 64

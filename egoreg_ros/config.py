@@ -44,7 +44,8 @@ class LocalizerConfig:
                           "distances) or local (self-tuning, s_i s_j from each keypoint's 7th nearest).",
                           choices=("nn", "median", "local"))
     kernel_scale: float = _f(1.0, "Descriptor kernel P: the rule's s^2 times this (below 1: a narrower kernel).")
-    context_kernel_scale: float = _f(1.0, "Context kernel R: the rule's s^2 times this.")
+    context_kernel_scale: float = _f(0.25, "Context kernel R: the rule's s^2 times this (0.25, a 4x narrower "
+                                     "kernel, by round 2 of the study of docs/BENCHMARKS.md; was 1).")
     graph_k: int = _f(8, "Embedding graph: query-database candidates per keypoint (union of both sides' k "
                       "nearest); 0: every pair (dense, the paper's sums over all pairs).")
     graph_dense_max_nodes: int = _f(0, "Embedding graphs of at most this many nodes (query + database keypoints) "
@@ -57,8 +58,9 @@ class LocalizerConfig:
                               "nearest keypoint of the frame) times this.")
     context_roi_scale: float = _f(1.0, "Context-descriptor RoI scale factor (side = 24 x scale x "
                                   "keypoint scale; paper: 1).", range=(0.1, 10.0))
-    window_length: int = _f(5, "K: previous frames in the sliding window for the temporal term "
-                            "(window holds K+1 frames; paper: up to 20).", range=(1, 50))
+    window_length: int = _f(2, "K: previous frames in the sliding window for the temporal term "
+                            "(window holds K+1 frames; paper: up to 20; 2 by round 2 of the study of "
+                            "docs/BENCHMARKS.md, was 5).", range=(1, 50))
     min_tracked: int = _f(64, "sp_temp: shorten the window to the frames through which at least this many "
                           "keypoints track; fewer even into the previous frame: no temporal term (sp).")
     keep_untracked: bool = _f(False, "sp_temp: keep keypoints that do not track through the window (the temporal "
