@@ -7,7 +7,8 @@
 # bandwidths) keeps the project's scale-free reading (kernel_rule nn, scale 1). Cost: dense
 # graphs on every keypoint (4000 + 4000 nodes, 16 M edges per retrieved image) take minutes and
 # gigabytes per frame on a small CPU; this preset is for comparisons, not for the node.
-egoreg_localizer:
+# Keyed /** (any node name or namespace), as every params file of the package.
+/**:
   ros__parameters:
     # "we experimentally fix K = 25" top ranked images
     retrieval_top_k: 25
@@ -18,6 +19,11 @@ egoreg_localizer:
     embedding_dim: 60
     # context RoI: base size 24 x 24 times the keypoint scale, scale factor 1
     context_roi_scale: 1.0
+    # the bandwidths the paper leaves open: the scale-free reading at scale 1 for both affinities
+    # (the project's defaults narrow the context kernel to 0.25: issue-13 study, round 2)
+    kernel_rule: nn
+    kernel_scale: 1.0
+    context_kernel_scale: 1.0
     # Eq. 4-11 sum over all pairs: a dense graph (no k-NN sparsification), no weight cut,
     # every keypoint (no graph cap)
     graph_k: 0

@@ -22,10 +22,11 @@ def test_the_paper_preset_loads_and_reproduces_the_literal_settings():
     for k, v in LITERAL.items():
         assert getattr(cfg, k) == v, (k, getattr(cfg, k), v)
     assert cfg.window_restart_link_fraction == cfg.window_min_link_fraction     # no window shortening
-    # every parameter it does not set keeps the default
+    # every parameter it does not set keeps the default (the open bandwidths it pins at scale 1)
     default = LocalizerConfig()
     assert all(getattr(cfg, k) == getattr(default, k) for k in default.to_dict()
-               if k not in LITERAL and k not in ("window_restart_link_fraction", "spatial_scale"))
+               if k not in LITERAL and k not in ("window_restart_link_fraction", "spatial_scale",
+                                                 "kernel_rule", "kernel_scale", "context_kernel_scale"))
     m = matcher_for_config(LocalizerConfig.from_mapping({**cfg.to_dict(), "method": "sp_temp"}))
     c = m.conf
     assert (c["k_cross"], c["max_query_keypoints"], c["max_db_keypoints"], c["edge_min"]) == (0, 0, 0, 0.0)
@@ -46,3 +47,18 @@ def test_the_paper_graph_sums_over_all_pairs():
     assert np.allclose(W.toarray(), np.exp(-d2 / s2), rtol=1e-4, atol=1e-12)
     sparse = cross_affinity(fq, fd, LocalizerConfig().graph_k)
     assert sparse.nnz < 40 * 50 / 2
+
+
+def test_every_params_file_is_keyed_for_any_node_name():
+    """Every shipped params file applies under any node name or namespace (issue 10), the paper's
+    preset included; and that preset keeps scale 1 for the bandwidths the paper leaves open
+    whatever the project's defaults become."""
+    import yaml
+
+    from egoreg_ros.config import LocalizerConfig
+    for f in sorted(PAPER.parent.glob("*.yaml")):
+        data = yaml.safe_load(f.read_text())
+        if isinstance(data, dict) and any(isinstance(v, dict) and "ros__parameters" in v for v in data.values()):
+            assert list(data) == ["/**"], f
+    c = LocalizerConfig.from_yaml(PAPER)
+    assert (c.kernel_rule, c.kernel_scale, c.context_kernel_scale) == ("nn", 1.0, 1.0)
