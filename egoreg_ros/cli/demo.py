@@ -121,7 +121,7 @@ def run(args) -> int:
             poses = out / f"poses-{seq.name}-{cond}-{m}.csv"
             t0 = time.perf_counter()
             with PoseLogWriter(poses, overwrite=True) as w:
-                rows = register_frames_tracked(loc, image_folder_frames(seq / folder), intrinsics_lookup(gt),
+                rows = register_frames_tracked(loc, image_folder_frames(folder), intrinsics_lookup(gt),
                                                writer=w)
             s = continuous_stats(rows, gt, registrable=set(in_view))
             label = f"{cond} {m}"
