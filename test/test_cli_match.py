@@ -59,7 +59,10 @@ def test_sp_temp_with_sequence_folder(tmp_path):
                  "--sequence", str(seq), "--window-length", "3", "--sift-max-keypoints", "500",
                  "--out", str(out)]) == 0
     m = _read_csv(out)
-    assert len(m) > 50 and correct_matches(m[:, :2], m[:, 2:], H).mean() > 0.75
+    # measured on this pan: 252 matches, 84 % correct with context_kernel_scale 1; 222, 71 % with the
+    # default 0.25 (issue 13, study round 2: it registers more of the real night queries, castle and
+    # fountain, at the cost of precision on this synthetic pair; docs/BENCHMARKS.md); margin below that
+    assert len(m) > 50 and correct_matches(m[:, :2], m[:, 2:], H).mean() > 0.6
 
 
 def test_user_errors_exit_2(tmp_path, capsys):
