@@ -398,10 +398,7 @@ class ContinuousLocalizer:
                                self.localizer.map.xyz(ids), ids)
         # the tracker keeps max_points of them: carry twice that (evenly over the inliers, some
         # die on the way), not all of a registration's 800-1000 inliers (the carry's cost)
-        cap = 2 * self.tracker.params.max_points
-        if len(corr) > cap:
-            corr = corr.subset(np.unique(np.linspace(0, len(corr) - 1, cap).round().astype(int)))
-        carried = self.tracker.carry_forward(corr)
+        carried = self.tracker.carry_forward(corr.thinned(2 * self.tracker.params.max_points))
         if carried is None:
             return False
         q, t = res.qvec, res.tvec

@@ -70,6 +70,12 @@ class Correspondences:
     def subset(self, keep) -> "Correspondences":
         return Correspondences(self.seq, self.points2d[keep], self.points3d[keep], self.point_ids[keep])
 
+    def thinned(self, cap: int) -> "Correspondences":
+        """At most ``cap`` of them, evenly spread over their order (all when there are fewer)."""
+        if len(self) <= cap:
+            return self
+        return self.subset(np.unique(np.linspace(0, len(self) - 1, cap).round().astype(int)))
+
 
 @dataclass(frozen=True)
 class TrackedPose:
@@ -277,8 +283,7 @@ class PoseTracker:
         """The new correspondences first (capped, evenly spread over their order), then the old
         ones that observe other 3D points, up to ``max_points``."""
         cap = self.params.max_points
-        if len(corr) > cap:
-            corr = corr.subset(np.unique(np.linspace(0, len(corr) - 1, cap).round().astype(int)))
+        corr = corr.thinned(cap)
         merged = corr
         if self.points is not None and self.points.seq == corr.seq and len(corr) < cap:
             old = self.points
