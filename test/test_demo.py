@@ -10,12 +10,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 REPO = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.slow   # a subprocess demo run (~45 s): not in the fast core
 def test_demo_runs_with_a_relative_output_folder(synthetic_scene, synthetic_map, tmp_path):
     shutil.copytree(synthetic_scene, tmp_path / "egoreg-demo" / "landmark")
     shutil.copytree(synthetic_map, tmp_path / "egoreg-demo" / "map")
