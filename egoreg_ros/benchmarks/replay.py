@@ -10,10 +10,11 @@ second between the first and the last pose), the latency from image stamp to pos
 from __future__ import annotations
 
 import json
-import platform
 from pathlib import Path
 
 import numpy as np
+
+from . import machine_description
 
 
 def register(sub) -> None:
@@ -102,7 +103,7 @@ def run(args) -> int:
         print(r.play_log[-2000:])
     figures = {"bag": str(args.bag), "method": args.method, "rate": args.rate, "params": params,
                "player_qos": args.player_qos, "fastdds_profile": not args.no_fastdds_profile,
-               "machine": f"{platform.machine()}, {platform.processor() or 'cpu'}, {_cores()} cores",
+               "machine": machine_description(),
                "frames_published": _image_messages(args.bag), **summarize(r)}
     print(json.dumps(figures, indent=2))
     d = figures.get("node_diagnostics", {})
@@ -121,7 +122,3 @@ def _image_messages(bag) -> int:
     from ..io.bag import COMPRESSED_TYPE, IMAGE_TYPE, bag_topics
     return sum(n for t, n in bag_topics(bag).values() if t in (IMAGE_TYPE, COMPRESSED_TYPE))
 
-
-def _cores() -> int:
-    import os
-    return os.cpu_count() or 0

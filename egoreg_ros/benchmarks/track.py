@@ -14,7 +14,7 @@ Images are decoded before the run; OpenBLAS is limited to one thread as in the n
 from __future__ import annotations
 
 import json
-import platform
+import os
 import time
 from pathlib import Path
 
@@ -82,6 +82,7 @@ def play(localizer, config, frames, cameras, fps: float, register: bool = True) 
 def run(args) -> int:
     import cv2
 
+    from . import machine_description
     from ..blas_threads import limit_blas_threads
     from ..config import LocalizerConfig
     from ..io.cameras import read_cameras_csv
@@ -110,8 +111,7 @@ def run(args) -> int:
         raise CliError(f"no readable image of cameras.csv in {folder}")
     localizer = default_localizer_factory(cfg)
     out = {"sequence": str(seq), "condition": args.condition, "method": args.method, "fps": args.fps,
-           "machine": f"{platform.machine()}, {platform.processor() or 'cpu'}, {__import__('os').cpu_count()} cores",
-           "load_average_before": round(__import__("os").getloadavg()[0], 2),
+           "machine": machine_description(), "load_average_before": round(os.getloadavg()[0], 2),
            "with_registrations": play(localizer, cfg, frames, cameras, args.fps, register=True)}
     if args.compare:
         out["front_end_alone"] = play(localizer, cfg, frames, cameras, args.fps, register=False)
