@@ -220,15 +220,11 @@ def _make_data(args) -> int:
 
 # ---------------------------------------------------------------- night variants
 def _make_variants(args) -> int:
-    from ..io.files import InputError
     from ..io.labels import find_sequences
     from ..synth.night_variants import parse_variant, write_variant
-    try:
-        for spec in args.variants:
-            parse_variant(spec)
-        seqs = find_sequences(args.sequences, args.images, fps=args.fps)
-    except InputError as exc:
-        raise CliError(str(exc)) from None
+    for spec in args.variants:      # a bad spec is a one-line error (InputError) before anything is written
+        parse_variant(spec)
+    seqs = find_sequences(args.sequences, args.images, fps=args.fps)
     out = Path(args.out)
     for seq in seqs:
         folder = seq.image_dir.parent

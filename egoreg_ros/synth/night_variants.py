@@ -31,7 +31,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..io.files import InputError
+from ..io.files import InputError, atomic_write_text
 
 PHOTOMETRIC = ("dark", "darker", "gamma", "noisy", "noisier", "glare", "flicker")
 RATES = {"rate2": 2, "rate3": 3}
@@ -127,6 +127,6 @@ def write_variant(seq, out_dir, spec: str, seed: int = 0, cameras_csv=None) -> i
     if cameras_csv is not None and Path(cameras_csv).is_file():
         cams = read_cameras_csv(cameras_csv)
         write_cameras_csv(out / "cameras.csv", [cams[n] for n in names if n in cams])
-    (out / SEQUENCE_INFO).write_text(json.dumps({"fps": seq.fps / variant.fps_step, "variant": spec,
-                                                 "seed": seed, "source": str(seq.image_dir)}, indent=1) + "\n")
+    atomic_write_text(out / SEQUENCE_INFO, json.dumps({"fps": seq.fps / variant.fps_step, "variant": spec,
+                                                       "seed": seed, "source": str(seq.image_dir)}, indent=1) + "\n")
     return len(names)
