@@ -30,7 +30,10 @@ def embedding_distances(zq: np.ndarray, zd: np.ndarray, comp_q: np.ndarray, comp
     isolated nodes."""
     zq = np.nan_to_num(np.asarray(zq, np.float32))
     zd = np.nan_to_num(np.asarray(zd, np.float32))
-    d2 = np.einsum("ij,ij->i", zq, zq)[:, None] + np.einsum("ij,ij->i", zd, zd)[None, :] - 2.0 * (zq @ zd.T)
+    d2 = zq @ zd.T                 # in place from here: one (p, q) array, no temporaries
+    d2 *= np.float32(-2.0)
+    d2 += np.einsum("ij,ij->i", zq, zq)[:, None]
+    d2 += np.einsum("ij,ij->i", zd, zd)[None, :]
     dist = np.sqrt(np.maximum(d2, 0.0, out=d2), out=d2)
     comp_q, comp_d = np.asarray(comp_q), np.asarray(comp_d)
     if (comp_q < 0).any() or (comp_d < 0).any() or len(np.unique(np.concatenate([comp_q, comp_d]))) > 1:

@@ -68,7 +68,10 @@ def squared_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(p, q) squared Euclidean distances between rows (float32, clipped at 0)."""
     a = np.asarray(a, np.float32)
     b = np.asarray(b, np.float32)
-    d2 = np.einsum("ij,ij->i", a, a)[:, None] + np.einsum("ij,ij->i", b, b)[None, :] - 2.0 * (a @ b.T)
+    d2 = a @ b.T                   # in place from here: one (p, q) array, no temporaries
+    d2 *= np.float32(-2.0)
+    d2 += np.einsum("ij,ij->i", a, a)[:, None]
+    d2 += np.einsum("ij,ij->i", b, b)[None, :]
     return np.maximum(d2, 0.0, out=d2)
 
 
@@ -85,23 +88,25 @@ def nn_bandwidth(a: np.ndarray, b: np.ndarray, max_rows: int = 256) -> float:
     return s2 if s2 > 0 else 1.0
 
 
-def knn_union(cost: np.ndarray, k: int, cost_t: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Row/col indices of the union of each row's and each column's k lowest-cost entries.
+def knn_union(cost: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Row/col indices (row-major order) of the union of each row's and each column's k
+    lowest-cost entries.
 
-    ``cost_t``, the transpose as a C-contiguous array (e.g. from its own distance product),
-    saves selecting along columns, which numpy does 3-4x slower than along rows.
+    Selected by value: an entry is kept when it is at most its row's or its column's k-th
+    smallest cost (``np.partition``, 3x faster than ``argpartition``; the column side on a
+    transposed copy, as numpy selects along rows 3-4x faster). Without ties this is exactly
+    the union of the k-NN index sets; an entry tied with a k-th smallest is kept too.
     """
     p, q = cost.shape
     kr, kc = min(k, q), min(k, p)
     if kr == 0 or kc == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    cost_t = np.ascontiguousarray(cost.T) if cost_t is None else cost_t
-    cols = np.argpartition(cost, kr - 1, axis=1)[:, :kr]
-    rows = np.argpartition(cost_t, kc - 1, axis=1)[:, :kc]
-    r = np.concatenate([np.repeat(np.arange(p), kr), rows.ravel()])
-    c = np.concatenate([cols.ravel(), np.repeat(np.arange(q), kc)])
-    key = np.unique(r.astype(np.int64) * q + c)
-    return key // q, key % q
+    kth_r = np.partition(cost, kr - 1, axis=1)[:, kr - 1]
+    kth_c = np.partition(np.ascontiguousarray(cost.T), kc - 1, axis=1)[:, kc - 1]
+    keep = cost <= kth_r[:, None]
+    keep |= cost <= kth_c[None, :]
+    r, c = np.nonzero(keep)
+    return r.astype(np.int64), c.astype(np.int64)
 
 
 BANDWIDTH_RULES = ("nn", "median", "local")
@@ -158,9 +163,9 @@ def cross_affinity(desc_q: np.ndarray, desc_db: np.ndarray, k: int,
         sc = np.float32(1.0 / np.sqrt(nn_bandwidth(ctx_q, ctx_db) * ctx_scale))
         u = np.hstack([np.asarray(desc_q, np.float32) * sf, np.asarray(ctx_q, np.float32) * sc])
         v = np.hstack([np.asarray(desc_db, np.float32) * sf, np.asarray(ctx_db, np.float32) * sc])
-        expo, expo_t = squared_distances(u, v), (lambda: squared_distances(v, u))
+        expo = squared_distances(u, v)
     else:
-        expo, expo_t = _kernel_exponent(desc_q, desc_db, rule, scale), (lambda: None)
+        expo = _kernel_exponent(desc_q, desc_db, rule, scale)
         if ctx_q is not None:
             expo += _kernel_exponent(ctx_q, ctx_db, rule, ctx_scale)
     if k <= 0 or (dense_max_nodes and p + q <= dense_max_nodes):
@@ -168,7 +173,7 @@ def cross_affinity(desc_q: np.ndarray, desc_db: np.ndarray, k: int,
         cut = -np.log(edge_min) if edge_min > 0 else np.inf
         r, c = np.nonzero(expo < cut)
     else:
-        r, c = knn_union(expo, k, expo_t())
+        r, c = knn_union(expo, k)
     w = np.exp(-expo[r, c].astype(np.float64))
     keep = w > edge_min
     return sp.csr_matrix((w[keep], (r[keep], c[keep])), shape=(p, q))
