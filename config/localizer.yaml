@@ -25,6 +25,10 @@
     embedding_ratio: 0.9
     # Dimension of the joint Laplacian embedding (paper: 60).
     embedding_dim: 60
+    # Seed of the start vector of the embedding's eigensolver (ARPACK). At its loose default
+    # tolerance the matches depend on it (docs/BENCHMARKS.md, the study's seed replicates): a
+    # different seed is a statistically equivalent run.
+    embedding_seed: 0
     # Bandwidth rule of the descriptor (P) and context (R) kernels: nn (s^2 = median squared
     # distance to the nearest database keypoint), median (median of all squared distances) or local
     # (self-tuning, s_i s_j from each keypoint's 7th nearest).

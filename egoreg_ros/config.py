@@ -39,6 +39,10 @@ class LocalizerConfig:
                                 "when its embedding distance is below this times the second nearest's (paper: "
                                 "Lowe's 0.8; 0.9 with per-image verification by the study).", range=(0.0, 1.0))
     embedding_dim: int = _f(60, "Dimension of the joint Laplacian embedding (paper: 60).", range=(1, 1024))
+    embedding_seed: int = _f(0, "Seed of the start vector of the embedding's eigensolver (ARPACK). At its loose "
+                             "default tolerance the matches depend on it (docs/BENCHMARKS.md, the study's "
+                             "seed replicates): a different seed is a statistically equivalent run.",
+                             range=(0, 2**31 - 1))
     kernel_rule: str = _f("nn", "Bandwidth rule of the descriptor (P) and context (R) kernels: nn (s^2 = median "
                           "squared distance to the nearest database keypoint), median (median of all squared "
                           "distances) or local (self-tuning, s_i s_j from each keypoint's 7th nearest).",

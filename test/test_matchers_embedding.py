@@ -51,6 +51,21 @@ def test_embedding_matchers_recover_correspondences_across_illumination_change(n
     assert len(np.unique(pairs[:, 0])) == len(pairs) == len(np.unique(pairs[:, 1]))
 
 
+def test_embedding_seed_reaches_the_eigensolver_and_every_seed_is_as_good(night_pair):
+    """``embedding_seed`` (LocalizerConfig) is the eigensolver's start vector: the same seed gives
+    the same matches; other seeds give other matches (the loose ARPACK tolerance: see
+    docs/BENCHMARKS.md, seed replicates) of the same quality, within the bars above."""
+    from egoreg_ros.config import LocalizerConfig
+    from egoreg_ros.matchers import matcher_for_config
+    assert matcher_for_config(LocalizerConfig(method="eq4", embedding_seed=3)).conf["embedding_seed"] == 3
+    a, b, H, fa, fb = night_pair
+    runs = {seed: _score("eq4", a, b, H, fa, fb, embedding_seed=seed) for seed in (0, 1, 2)}
+    again, _, _ = _score("eq4", a, b, H, fa, fb, embedding_seed=1)
+    np.testing.assert_array_equal(again, runs[1][0])
+    for pairs, correct, oracle in runs.values():
+        assert correct >= 0.7 * oracle and correct >= 0.75 * len(pairs)
+
+
 def _repeated_tiles(seed, tile=28, reps=40):
     """A scene with one 28 px patch pasted 40 times over different surroundings: the SIFT
     descriptors of the copies agree, their context (a 24 sigma RoI of dense SIFT) does not."""

@@ -68,7 +68,7 @@ def get_matcher(method: str, **conf) -> Matcher:
 
 def matcher_for_config(cfg, **overrides) -> Matcher:
     """The configured matcher (``cfg.method``). Its options named like a LocalizerConfig field
-    take that field's value (embedding_dim, context_roi_scale, kernel_rule, kernel_scale,
+    take that field's value (embedding_dim, embedding_seed, context_roi_scale, kernel_rule, kernel_scale,
     context_kernel_scale, spatial_weight, spatial_scale, window_length, min_tracked,
     keep_untracked, num_threads); ``ratio`` is ``embedding_ratio`` for the embedding variants
     (``ratio`` for sift), ``features`` the config's feature family, ``graph_keypoints`` sets

@@ -94,6 +94,7 @@ class EmbeddingMatcher(Matcher):
         "max_query_keypoints": 1024,   # graph size per side (0: all); sets the time per image
         "max_db_keypoints": 1024,
         "eig_tol": EIG_TOL,            # ARPACK relative residual tolerance
+        "embedding_seed": 0,           # ARPACK start vector seed (the matches depend on it at eig_tol)
         "window_length": 0,            # K used of the given tracks (0: all of them)
         "min_tracked": 64,             # shorten the window until this many keypoints survive it
         "keep_untracked": False,       # True: keypoints that do not track through the window stay
@@ -241,7 +242,8 @@ class EmbeddingMatcher(Matcher):
                               ctx_scale=c["context_kernel_scale"], rule=c["kernel_rule"], edge_min=c["edge_min"],
                               dense_max_nodes=c["dense_max_nodes"])
         t = self._tick("affinity", t)
-        emb = joint_embedding(W_qd, qs.get("W_qq"), self.conf["embedding_dim"], self.conf["eig_tol"])
+        emb = joint_embedding(W_qd, qs.get("W_qq"), self.conf["embedding_dim"], self.conf["eig_tol"],
+                              seed=self.conf["embedding_seed"])
         t = self._tick("eigen", t)
         cost = embedding_distances(emb.zq, emb.zd, emb.comp_q, emb.comp_d)
         pairs, ratios = assign(cost, self.conf["ratio"], self.conf["assignment_candidates"], return_ratios=True)
