@@ -175,3 +175,51 @@ def test_replicated_map_of_the_scale_benchmark(synthetic_xfeat_map, tmp_path):
     top, scores = rep.retrieval("sift").query(src.db_image(name, "sift").features.descriptors, 3)
     assert sorted(rep.db_names[i] for i in top) == [f"r{k}_{name}" for k in range(3)]
     np.testing.assert_allclose(scores, scores[0], rtol=1e-5)
+
+
+def _split(rec, keep: set):
+    """A copy of ``rec`` with only the images of ``keep`` registered (points seen by fewer than
+    two of them are deleted with their observations, as COLMAP does)."""
+    import pycolmap
+    out = pycolmap.Reconstruction(rec)
+    for iid in list(out.reg_image_ids()):
+        if iid not in keep:
+            out.deregister_frame(out.images[iid].frame_id)
+    return out
+
+
+def test_sfm_models_aligned_one_by_one_are_merged_into_one_map(synthetic_scene, synthetic_map):
+    """Incremental SfM can end a weakly linked photo collection in several models (the 100-photo
+    site: 53 of 100 photos in the largest). With ground-truth cameras each model is aligned on
+    its own and merged: here a map's model cut in two, the second half moved to an arbitrary
+    frame (scale 3, rotated, shifted), comes back whole, every camera where the ground truth
+    has it; a model that does not fit the ground truth within merge_max_rms_m is dropped."""
+    import pycolmap
+    from egoreg_ros.io.cameras import read_cameras_csv
+    from egoreg_ros.map.build import merge_aligned_models
+    from egoreg_ros.map.format import LocalizationMap
+    rec = LocalizationMap(synthetic_map).reconstruction()
+    gt = read_cameras_csv(synthetic_scene / "cameras.csv")
+    ids = sorted(rec.reg_image_ids())
+    first = set(ids[: len(ids) // 2])
+    a, b = _split(rec, first), _split(rec, set(ids) - first)
+    b.transform(pycolmap.Sim3d(3.0, pycolmap.Rotation3d(np.array([0.3, -0.2, 0.9, 0.25]) / np.linalg.norm([0.3, -0.2, 0.9, 0.25])),
+                               np.array([10.0, -4.0, 2.0])))
+    assert 0 < a.num_points3D() and 0 < b.num_points3D()
+
+    merged, report = merge_aligned_models([a, b], gt, max_rms_m=1.0)
+    assert sorted(merged.reg_image_ids()) == ids
+    assert [e["merged"] for e in report] == [True, True]
+    assert merged.num_points3D() == a.num_points3D() + b.num_points3D()
+    for iid in ids:
+        name = merged.images[iid].name
+        assert np.linalg.norm(merged.images[iid].projection_center() - gt[name].center) < 0.2, name
+    # every merged observation points at a point of the merged model
+    for iid in ids:
+        for p2 in merged.images[iid].points2D:
+            if p2.has_point3D():
+                assert merged.exists_point3D(p2.point3D_id)
+
+    kept, report = merge_aligned_models([a, b], gt, max_rms_m=1e-9)
+    assert sorted(kept.reg_image_ids()) == sorted(first)
+    assert report[1]["merged"] is False and "RMS" in report[1]["why"]

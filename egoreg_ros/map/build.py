@@ -78,6 +78,11 @@ class MapBuildOptions:
     num_threads: int = -1
     seed: int = 0
     min_registered_fraction: float = 0.8  # below this the relaxed initialisation is tried too
+    # with ground-truth cameras (--align), the other models of the SfM (incremental mapping ends a
+    # weakly linked collection in several) are aligned one by one and merged into the largest;
+    # a model whose cameras do not fit the ground truth within this centre RMS (m) is dropped
+    merge_models: bool = True
+    merge_max_rms_m: float = 1.0
     xfeat_max_keypoints: int = 4096
     xfeat_max_size: int = 1024        # offline: the finer resolution matches better at night
     xfeat_matcher: str = "auto"       # xfeat_lg | xfeat (mutual NN) | auto: LighterGlue up to lighterglue_max_images
@@ -565,8 +570,15 @@ def reconstruct(ctx: BuildContext, db_path: Path, feats: dict):
     else:
         shutil.rmtree(sfm, ignore_errors=True)
         sfm.mkdir()
-        rec, attempt = _incremental_mapping(db_path, ctx.images_dir, sfm, len(ctx.names),
-                                            ctx.known_cams is not None, ctx.opts)
+        models, attempt = _incremental_mapping(db_path, ctx.images_dir, sfm, len(ctx.names),
+                                               ctx.known_cams is not None, ctx.opts)
+        rec = models[0]
+        if len(models) > 1 and ctx.gt_cams is not None and ctx.opts.merge_models:
+            rec, report = merge_aligned_models(models, ctx.gt_cams, ctx.opts.merge_max_rms_m)
+            ctx.counters["models"] = report
+            log.info("reconstruct: %d models aligned to the ground truth and merged: %d images (%s)", len(models),
+                     rec.num_reg_images(), "; ".join(
+                         f"{e['images']} {'merged' if e['merged'] else 'dropped: ' + e['why']}" for e in report))
         tmp = sfm / "model.tmp"
         tmp.mkdir()
         rec.write(str(tmp))
@@ -742,6 +754,7 @@ def write(ctx: BuildContext, out, overwrite: bool, rec, attempt: str, xf: dict |
             "points3D": int(len(ids)), "mean_track_length": float(track.mean()) if len(track) else 0.0,
             "mean_reprojection_error_px": float(rec.compute_mean_reprojection_error()),
             "initialisation": attempt, "matching": ctx.counters.get("match_method"),
+            "sfm_models": ctx.counters.get("models"),
             "pairs": ctx.counters.get("pairs"), "verified_pairs": ctx.counters.get("verified_pairs"),
             "min_num_inliers": ctx.counters.get("min_num_inliers"),
             "timings": dict(ctx.timings), "executor": ctx.executor.describe(),
@@ -894,17 +907,67 @@ def _incremental_mapping(db_path, images_dir, work: Path, n_images: int, fixed: 
         recs = pycolmap.incremental_mapping(db_path, images_dir, out,
                                             _mapping_options(n_images, fixed, opts, attempt == "relaxed"))
         if recs:
-            rec = max(recs.values(), key=lambda r: r.num_reg_images())
-            if best is None or rec.num_reg_images() > best.num_reg_images():
-                best, best_attempt = rec, attempt
-        if best is not None and best.num_reg_images() >= opts.min_registered_fraction * n_images:
+            models = sorted(recs.values(), key=lambda r: -r.num_reg_images())
+            if best is None or models[0].num_reg_images() > best[0].num_reg_images():
+                best, best_attempt = models, attempt
+        if best is not None and best[0].num_reg_images() >= opts.min_registered_fraction * n_images:
             break
-        log.info("  %s initialisation registered %d/%d images", attempt,
-                 best.num_reg_images() if best else 0, n_images)
+        log.info("  %s initialisation registered %d/%d images in its largest model", attempt,
+                 best[0].num_reg_images() if best else 0, n_images)
     if best is None:
         raise MapError("structure from motion failed: no initial image pair found, even with a relaxed "
                        "initialisation; the photos may not overlap enough")
+    if len(best) > 1:
+        log.info("  %d models: %s registered images", len(best), ", ".join(str(r.num_reg_images()) for r in best))
     return best, best_attempt
+
+
+def merge_aligned_models(models: list, gt_cams: dict, max_rms_m: float) -> tuple[object, list]:
+    """One reconstruction from the models of one SfM run, each first aligned on its own onto the
+    ground-truth cameras (the similarity of :func:`_align`), so that they share the ground-truth
+    frame. The first (largest) model is the base; a later model is merged only when at least 3 of
+    its images have ground truth and its aligned centres fit them within ``max_rms_m`` (RMS);
+    its images registered in an earlier model keep the earlier pose (their observations in the
+    later model are dropped). Returns (merged reconstruction, per-model report)."""
+    import pycolmap
+    out = pycolmap.Reconstruction()
+    report = []
+    for k, m in enumerate(models):
+        entry = {"model": k, "images": int(m.num_reg_images()), "points3D": int(m.num_points3D())}
+        try:
+            res, _ = _align(m, gt_cams)
+        except InputError as exc:
+            entry.update(merged=False, why=str(exc))
+            report.append(entry)
+            continue
+        entry["center_rms_m"] = float(res["center_rms_m"])
+        if k > 0 and res["center_rms_m"] > max_rms_m:
+            entry.update(merged=False, why=f"centre RMS {res['center_rms_m']:.2f} m > {max_rms_m} m after alignment")
+            report.append(entry)
+            continue
+        for cid, cam in m.cameras.items():
+            if not out.exists_camera(cid):
+                out.add_camera_with_trivial_rig(cam)
+        added = set()
+        for iid in m.reg_image_ids():
+            im = m.images[iid]
+            if out.exists_image(iid):
+                continue
+            pts = pycolmap.Point2DList([pycolmap.Point2D(p.xy) for p in im.points2D])
+            out.add_image_with_trivial_frame(pycolmap.Image(name=im.name, points2D=pts, camera_id=im.camera_id,
+                                                            image_id=iid), im.cam_from_world())
+            added.add(iid)
+        n_pts = 0
+        for p3 in m.points3D.values():
+            els = [e for e in p3.track.elements if e.image_id in added]
+            if len(els) >= 2:
+                out.add_point3D(p3.xyz, pycolmap.Track(els), p3.color)
+                n_pts += 1
+        entry.update(merged=True, images_added=len(added), points3D_added=n_pts)
+        report.append(entry)
+    if out.num_reg_images() == 0:
+        raise InputError("alignment needs at least 3 registered images with ground truth in the largest model")
+    return out, report
 
 
 
