@@ -58,6 +58,7 @@ def test_embedding_seed_reaches_the_eigensolver_and_every_seed_is_as_good(night_
     from egoreg_ros.config import LocalizerConfig
     from egoreg_ros.matchers import matcher_for_config
     assert matcher_for_config(LocalizerConfig(method="eq4", embedding_seed=3)).conf["embedding_seed"] == 3
+    assert matcher_for_config(LocalizerConfig(method="eq4", embedding_eig_tol=1e-3)).conf["eig_tol"] == 1e-3
     a, b, H, fa, fb = night_pair
     runs = {seed: _score("eq4", a, b, H, fa, fb, embedding_seed=seed) for seed in (0, 1, 2)}
     again, _, _ = _score("eq4", a, b, H, fa, fb, embedding_seed=1)

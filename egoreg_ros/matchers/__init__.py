@@ -73,7 +73,8 @@ def matcher_for_config(cfg, **overrides) -> Matcher:
     keep_untracked, num_threads); ``ratio`` is ``embedding_ratio`` for the embedding variants
     (``ratio`` for sift), ``features`` the config's feature family, ``graph_keypoints`` sets
     both graph caps (max_query_keypoints, max_db_keypoints), ``graph_k``, ``graph_dense_max_nodes``,
-    ``graph_edge_min`` and ``spatial_k`` set k_cross, dense_max_nodes, edge_min and k_spatial,
+    ``graph_edge_min``, ``spatial_k`` and ``embedding_eig_tol`` set k_cross, dense_max_nodes, edge_min,
+    k_spatial and eig_tol,
     ``lg_min_conf`` LighterGlue's min_conf. ``overrides`` apply to the options the matcher has
     and are ignored otherwise."""
     cls = matcher_class(cfg.method)
@@ -81,7 +82,7 @@ def matcher_for_config(cfg, **overrides) -> Matcher:
               "ratio": cfg.embedding_ratio if is_embedding(cfg.method) else cfg.ratio,
               "max_query_keypoints": cfg.graph_keypoints, "max_db_keypoints": cfg.graph_keypoints,
               "k_cross": cfg.graph_k, "dense_max_nodes": cfg.graph_dense_max_nodes, "edge_min": cfg.graph_edge_min,
-              "k_spatial": cfg.spatial_k, "min_conf": cfg.lg_min_conf}
+              "k_spatial": cfg.spatial_k, "min_conf": cfg.lg_min_conf, "eig_tol": cfg.embedding_eig_tol}
     conf = {k: values[k] for k in cls.default_conf if k in values}
     conf.update({k: v for k, v in overrides.items() if k in cls.default_conf})
     return cls(**conf)
