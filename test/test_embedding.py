@@ -166,3 +166,18 @@ def test_isolated_nodes_are_left_out():
     e = emb.joint_embedding(W_qd, None, dim=5)
     assert e.comp_q[2] == -1 and e.comp_d[2] == -1
     assert np.isnan(e.zq[2]).all()
+
+
+def test_subspace_agreement_is_one_for_a_converged_solver_and_measures_a_loose_one():
+    """laplacian.subspace_agreement (bench speed --subspace): a tight ARPACK tolerance spans the
+    exact (LAPACK) bottom subspace; the default loose one is compared on the same scale."""
+    rng = np.random.default_rng(3)
+    fq, fd = rng.standard_normal((300, 16)).astype(np.float32), rng.standard_normal((260, 16)).astype(np.float32)
+    W = emb.cross_affinity(fq, fd, 6)
+    tight = emb.subspace_agreement(W, None, dim=20, tol=1e-8)
+    assert tight["nodes"] > emb.DENSE_SOLVER_MAX          # solved by ARPACK, not LAPACK
+    assert tight["cos_exact"] > 0.99 and tight["cos_other_seed"] > 0.99
+    assert abs(tight["lambda_max"] - tight["lambda_max_exact"]) < 1e-6
+    loose = emb.subspace_agreement(W, None, dim=20, tol=0.1)
+    assert 0.0 < loose["cos_exact"] <= 1.0 + 1e-9
+    assert loose["lambda_max"] >= tight["lambda_max_exact"] - 1e-9   # Ritz values bound the exact ones

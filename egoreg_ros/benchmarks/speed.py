@@ -42,6 +42,9 @@ def register(bsub) -> None:
     p.add_argument("--window-length", type=int, default=5)
     p.add_argument("--graph-keypoints", type=int, default=0,
                    help="keypoints per side of the embedding graph (default: the matcher's, 1024)")
+    p.add_argument("--subspace", type=int, default=0, metavar="N",
+                   help="also compare, for the first query and N database images, the embedding's eigen-"
+                        "subspace at the matcher's tolerance with the exact one and with another start vector")
     p.add_argument("--out", help="write the table (markdown) here")
     p.set_defaults(func=run)
 
@@ -131,8 +134,39 @@ def run(args) -> int:
     if ctx is not None:
         lines += ["", f"context descriptors: {ctx.dim} float32 = {ctx.dim * 4} bytes per keypoint, "
                   f"{ctx.dim * 4 * 1000 / 1024:.0f} KiB per 1,000 keypoints"]
+    if args.subspace:
+        lines += ["", *_subspace_lines(matchers, q_names[0], scene, (w, h), sift, db[:args.subspace])]
     text = "\n".join(lines)
     print(text)
     if args.out:
         atomic_write_text(args.out, text + "\n")
     return 0
+
+
+def _subspace_lines(matchers, qn, scene, size, sift, db) -> list[str]:
+    """The eigensolver's subspace against the exact one (laplacian.subspace_agreement), per
+    embedding method, on the first query against ``db``."""
+    from ..matchers import QueryFrame
+    from ..matchers.embedding.laplacian import subspace_agreement
+    out = []
+    cur = _frame(read_gray(scene / "images_night" / qn), size)
+    f = sift.extract(cur)
+    for m, matcher in matchers.items():
+        if not hasattr(matcher, "keep_graph") or matcher.needs_tracks:
+            continue
+        matcher.keep_graph = True
+        rows = []
+        for d in db:
+            matcher.match(QueryFrame(cur, f, name=qn), d)
+            if matcher.last_graph is not None:
+                rows.append(subspace_agreement(*matcher.last_graph, matcher.conf["embedding_dim"],
+                                               matcher.conf["eig_tol"], matcher.conf["embedding_seed"]))
+        matcher.keep_graph = False
+        if rows:
+            out.append(f"eigen-subspace ({m}, tol {matcher.conf['eig_tol']:g}, {len(rows)} graphs of {qn}): mean "
+                       f"principal cosine to the exact subspace {np.mean([r['cos_exact'] for r in rows]):.3f}, "
+                       f"to another start vector's {np.mean([r['cos_other_seed'] for r in rows]):.3f}; largest "
+                       f"eigenvalue kept {np.mean([r['lambda_max'] for r in rows]):.3f} (exact "
+                       f"{np.mean([r['lambda_max_exact'] for r in rows]):.3f})")
+    return out
+

@@ -341,3 +341,34 @@ def joint_embedding(W_qd: sp.spmatrix, W_qq: sp.spmatrix | None = None, dim: int
             Z[idx, :z.shape[1]] = z
             eigenvalues.append(lam)
     return Embedding(Z[:p], Z[p:], comp[:p], comp[p:], eigenvalues)
+
+
+def _principal_cosine(a: np.ndarray, b: np.ndarray, deg: np.ndarray) -> float:
+    """Mean cosine of the principal angles between span(a) and span(b) in the D inner product."""
+    w = np.sqrt(deg)[:, None]
+    qa, _ = np.linalg.qr(a * w)
+    qb, _ = np.linalg.qr(b * w)
+    return float(np.linalg.svd(qa.T @ qb, compute_uv=False).mean())
+
+
+def subspace_agreement(W_qd: sp.spmatrix, W_qq: sp.spmatrix | None = None, dim: int = 60,
+                       tol: float = EIG_TOL, seed: int = 0) -> dict:
+    """How well the embedding at ``tol`` spans the exact one, on the graph's largest component:
+    the mean principal cosine of its subspace to the exact (LAPACK) subspace and to the subspace
+    of another start vector (seed + 1), and the largest eigenvalue kept by each (``egoreg bench
+    speed --subspace``; docs/BENCHMARKS.md, seed replicates)."""
+    W_qd = sp.csr_matrix(W_qd, dtype=np.float64)
+    p, q = W_qd.shape
+    W_qq = sp.csr_matrix((p, p)) if W_qq is None else sp.csr_matrix(W_qq, dtype=np.float64)
+    W = sp.bmat([[W_qq, W_qd], [W_qd.T, sp.csr_matrix((q, q))]], format="csr")
+    _, labels = connected_components(W, directed=False)
+    nodes = np.flatnonzero(labels == np.argmax(np.bincount(labels)))
+    Wc = W[nodes][:, nodes]
+    deg = np.asarray(Wc.sum(axis=1)).ravel()
+    lam_x, z_x = _solve_component(Wc, dim, 0.0)
+    lam, z = _solve_component(Wc, dim, tol, seed)
+    _, z2 = _solve_component(Wc, dim, tol, seed + 1)
+    return {"nodes": int(len(nodes)), "cos_exact": _principal_cosine(z, z_x, deg),
+            "cos_other_seed": _principal_cosine(z, z2, deg),
+            "lambda_max": float(lam.max()), "lambda_max_exact": float(lam_x.max())}
+

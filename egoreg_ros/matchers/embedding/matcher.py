@@ -116,6 +116,8 @@ class EmbeddingMatcher(Matcher):
         self.timings: dict[str, float] = defaultdict(float)
         self.last_window: tuple[int, int] | None = None
         self.last_ratios = np.zeros(0)   # distance ratio (best / second) of each pair of the last match
+        self.keep_graph = False          # True: keep the last graph (last_graph = (W_qd, W_qq)), for diagnostics
+        self.last_graph: tuple | None = None
 
     @property
     def track_cap(self) -> int:
@@ -242,6 +244,8 @@ class EmbeddingMatcher(Matcher):
                               ctx_scale=c["context_kernel_scale"], rule=c["kernel_rule"], edge_min=c["edge_min"],
                               dense_max_nodes=c["dense_max_nodes"])
         t = self._tick("affinity", t)
+        if self.keep_graph:
+            self.last_graph = (W_qd, qs.get("W_qq"))
         emb = joint_embedding(W_qd, qs.get("W_qq"), self.conf["embedding_dim"], self.conf["eig_tol"],
                               seed=self.conf["embedding_seed"])
         t = self._tick("eigen", t)
