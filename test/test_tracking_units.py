@@ -257,3 +257,43 @@ def test_carry_forward_catches_up_with_frames_pushed_while_it_runs():
     out2 = tr.carry_forward(corr, until_seq=2)
     assert out2.seq == 2
     np.testing.assert_allclose(out2.points2d, pts + [2.0, 0.0], atol=0.2)
+
+
+def _least_squares_center(cam, points2d, points3d, qvec, tvec):
+    """The camera centre that minimises the squared reprojection error of the points, by OpenCV's
+    LM run to convergence from (qvec, tvec): an independent check of the tracker's PnP."""
+    import cv2
+    rv, _ = cv2.Rodrigues(quat_to_rotmat(qvec))
+    tv = np.asarray(tvec, np.float64).reshape(3, 1).copy()
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
+    rv, tv = cv2.solvePnPRefineLM(np.asarray(points3d, np.float64).reshape(-1, 1, 3),
+                                  np.asarray(points2d, np.float64).reshape(-1, 1, 2), cam.K, None, rv, tv,
+                                  criteria=crit)
+    return -cv2.Rodrigues(rv)[0].T @ tv.ravel()
+
+
+def test_motion_only_pnp_returns_the_least_squares_pose_of_its_inliers():
+    """With 1 px noise and the 3 px threshold, RANSAC's inliers (those of a minimal sample's pose)
+    differ from the refined pose's; refined once on RANSAC's, the pose was several mm (sigma 6 mm
+    here; 4-13 cm on the 20 s night walk) from the least-squares pose of the inliers it returned,
+    a jitter its covariance does not describe. Now it is that pose, and consistent with its
+    covariance against the ground truth (mean position NEES near 3)."""
+    cam = _camera(7)
+    X = _points_in_view(cam, 150, seed=8)
+    uv, _ = cam.project(X)
+    rng = np.random.default_rng(9)
+    gaps, sigmas, nees = [], [], []
+    for _ in range(60):
+        p2 = (uv + rng.normal(size=uv.shape)).astype(np.float32)
+        start = _perturbed(cam, rng.normal(size=3) * 0.02, rng.normal(size=3) * 0.005)   # a frame of motion
+        res = motion_only_pnp(p2, X, cam, start.qvec, start.tvec, max_error_px=3.0, min_inliers=12)
+        assert res is not None
+        q, t, mask = res
+        c = cam.with_pose(q, t).center
+        gaps.append(np.linalg.norm(c - _least_squares_center(cam, p2[mask], X[mask], q, t)))
+        C = pose_covariance(quat_to_rotmat(q), t, X[mask], cam.K)[:3, :3]
+        sigmas.append(np.sqrt(np.trace(C)))
+        d = c - cam.center
+        nees.append(d @ np.linalg.solve(C, d))
+    assert np.median(gaps) < 0.05 * np.median(sigmas), (np.median(gaps), np.median(sigmas))
+    assert 1.5 < np.mean(nees) < 4.5, np.mean(nees)

@@ -15,7 +15,9 @@ finishes. The tracker gives a pose for *every* camera frame in between:
   constant-brightness assumption fails on raw night frames).
 * **Pose**: a motion-only PnP: RANSAC seeded with the previous pose (OpenCV's iterative PnP
   from the extrinsic guess, few iterations: the tracked set is mostly inliers), then
-  Levenberg-Marquardt refinement on the inliers. Points that fail the forward-backward
+  Levenberg-Marquardt refinement on the inliers, repeated on the refined pose's inliers until
+  they no longer change (so the pose is the least-squares pose of the set its covariance is
+  computed over). Points that fail the forward-backward
   check or the reprojection threshold are dropped from the set for good.
 * **Covariance**: ``(J^T J)^-1`` of the reprojection residuals over the inliers, for unit
   pixel noise, directly in the published convention of :mod:`egoreg_ros.pose.covariance`
@@ -136,11 +138,17 @@ def residual_sigma_px(points2d: np.ndarray, points3d: np.ndarray, camera: Camera
     return float(np.sqrt(r2 / max(1, 2 * n - 6)))
 
 
+MAX_REFITS = 5   # LM refinements on the refined pose's inliers (stops when they no longer change)
+
+
 def motion_only_pnp(points2d: np.ndarray, points3d: np.ndarray, camera: CameraPose, qvec, tvec,
                     max_error_px: float = 3.0, iterations: int = 50, min_inliers: int = 6):
-    """RANSAC PnP seeded with the pose (qvec, tvec), then LM refinement on the inliers.
+    """RANSAC PnP seeded with the pose (qvec, tvec), then LM refinement on the inliers, repeated
+    on the refined pose's inliers until they no longer change (at most ``MAX_REFITS`` times).
 
-    Returns (qvec, tvec, inlier mask) or None."""
+    Returns (qvec, tvec, inlier mask) or None; the mask is the points within ``max_error_px`` of
+    the returned pose (in front of it), which is the least-squares pose of those points when the
+    refits converged."""
     n = len(points2d)
     if n < max(4, min_inliers):
         return None
@@ -159,14 +167,24 @@ def motion_only_pnp(points2d: np.ndarray, points3d: np.ndarray, camera: CameraPo
         return None
     mask = np.zeros(n, bool)
     mask[inl.ravel()] = True
-    rvec, tv = cv2.solvePnPRefineLM(p3[mask], p2[mask], K, None, rvec, tv)
-    proj, _ = cv2.projectPoints(p3, rvec, tv, K, None)
-    err = np.linalg.norm(proj.reshape(-1, 2) - p2.reshape(-1, 2), axis=1)
-    R = cv2.Rodrigues(rvec)[0]
-    depth = (p3.reshape(-1, 3) @ R.T + tv.ravel())[:, 2]
-    mask = (err <= max_error_px) & (depth > 0)
-    if mask.sum() < min_inliers or not np.all(np.isfinite(tv)):
-        return None
+    # refit on the inliers of the refined pose until they no longer change: RANSAC's inliers are
+    # those of a minimal sample's pose, and with points of 1-2 px error a 3 px threshold around
+    # that pose leaves out good points (or keeps bad ones); refined once on them, the pose was
+    # 4 cm (median) to 13 cm (p90) from the least-squares pose of its own returned inliers on the
+    # 20 s night walk (XFeat), a frame-to-frame jitter 3x the converged one that tripped the
+    # motion gate, and not the pose that its covariance (J^T J over those inliers) describes
+    for _ in range(MAX_REFITS):
+        rvec, tv = cv2.solvePnPRefineLM(p3[mask], p2[mask], K, None, rvec, tv)
+        proj, _ = cv2.projectPoints(p3, rvec, tv, K, None)
+        err = np.linalg.norm(proj.reshape(-1, 2) - p2.reshape(-1, 2), axis=1)
+        R = cv2.Rodrigues(rvec)[0]
+        depth = (p3.reshape(-1, 3) @ R.T + tv.ravel())[:, 2]
+        new_mask = (err <= max_error_px) & (depth > 0)
+        if new_mask.sum() < min_inliers or not np.all(np.isfinite(tv)):
+            return None
+        if np.array_equal(new_mask, mask):
+            break
+        mask = new_mask
     return rotmat_to_quat(R), tv.ravel().astype(np.float64), mask
 
 
