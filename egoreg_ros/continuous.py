@@ -396,9 +396,13 @@ class ContinuousLocalizer:
         ids = np.asarray(res.inlier_point_ids, np.int64)
         corr = Correspondences(job.seq, np.asarray(res.inlier_points2d, np.float32),
                                self.localizer.map.xyz(ids), ids)
-        # the tracker keeps max_points of them: carry twice that (evenly over the inliers, some
-        # die on the way), not all of a registration's 800-1000 inliers (the carry's cost)
-        carried = self.tracker.carry_forward(corr.thinned(2 * self.tracker.params.max_points))
+        # the tracker keeps max_points of them: carry twice that (some die on the way), not all
+        # of a registration's 800-2000 inliers (the carry's cost), and the ones that fit the
+        # registration's pose best, not a sample: tracking keeps them for seconds, and an even
+        # sample of XFeat's night inliers (2.5 px median error) carried the registration's
+        # 3-8 cm to tracked poses 0.1-0.35 m off (docs/BENCHMARKS.md, "xfeat at night")
+        corr = corr.best_fitting(2 * self.tracker.params.max_points, res.camera or job.camera, res.qvec, res.tvec)
+        carried = self.tracker.carry_forward(corr)
         if carried is None:
             return False
         q, t = res.qvec, res.tvec

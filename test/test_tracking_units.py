@@ -297,3 +297,53 @@ def test_motion_only_pnp_returns_the_least_squares_pose_of_its_inliers():
         nees.append(d @ np.linalg.solve(C, d))
     assert np.median(gaps) < 0.05 * np.median(sigmas), (np.median(gaps), np.median(sigmas))
     assert 1.5 < np.mean(nees) < 4.5, np.mean(nees)
+
+
+def test_a_reseed_keeps_the_inliers_that_fit_the_registration_best():
+    """A registration's pose rests on all its inliers and is far more precise than any one of
+    them (XFeat at night: 1000-2000 inliers of 2.5 px median error, the pose 3-8 cm off): the
+    2 x track_max_points it hands to tracking are the best-fitting ones (here: those with the
+    smallest error against the ground truth), and the tracked pose from them is more accurate
+    than from an even sample. Against ground truth: two thirds of the inliers carry 3 px of
+    noise, one third 0.3 px."""
+    from egoreg_ros.continuous import ContinuousLocalizer, Job, JobResult
+    from egoreg_ros.localizer import PoseResult
+    from egoreg_ros.pose.pnp import estimate_absolute_pose
+
+    cam = _camera(11)
+    n = 900
+    X = _points_in_view(cam, n, seed=12)
+    uv, _ = cam.project(X)
+    rng = np.random.default_rng(13)
+    sigma = np.where(np.arange(n) % 3 == 0, 0.3, 3.0)
+    p2 = (uv + rng.normal(size=uv.shape) * sigma[:, None]).astype(np.float32)
+    est = estimate_absolute_pose(p2, X, cam, max_error_px=12.0)    # the registration: every point
+    assert est is not None and est.num_inliers > 0.95 * n
+
+    class _Map:
+        def xyz(self, ids):
+            return X[np.asarray(ids)]
+
+    class _Localizer:
+        config = LocalizerConfig(track_max_points=50)
+        map = _Map()
+
+    cl = ContinuousLocalizer(_Localizer(), _Localizer.config, frontend=object())
+    cl.tracker._history.append((0, np.zeros((480, 640), np.uint8)))      # the registered frame is the newest
+    ids = np.arange(n)
+    res = PoseResult(True, "", est.qvec, est.tvec, est.covariance, n, n, cam, ["db"],
+                     inlier_points2d=p2, inlier_point_ids=ids)
+    jr = cl.apply(JobResult(Job(0, 0.0, np.zeros((480, 640), np.uint8), cam), "register", res))
+    assert jr.verdict == "provisional", (jr.verdict, jr.reason)
+    seeded, q, t, _ = cl.tracker._pending
+    assert len(seeded) == 100
+    err_all = np.linalg.norm(p2 - uv, axis=1)
+    err_kept = err_all[seeded.point_ids]
+    assert np.median(err_kept) < 0.5 * np.median(err_all), (np.median(err_kept), np.median(err_all))
+    # the tracked pose from the kept ones against the ground truth, and one from an even sample
+    kept = motion_only_pnp(seeded.points2d, seeded.points3d, cam, est.qvec, est.tvec, 3.0)
+    even = np.unique(np.linspace(0, n - 1, 100).round().astype(int))
+    sample = motion_only_pnp(p2[even], X[even], cam, est.qvec, est.tvec, 3.0)
+    e_kept = np.linalg.norm(cam.with_pose(kept[0], kept[1]).center - cam.center)
+    e_even = np.linalg.norm(cam.with_pose(sample[0], sample[1]).center - cam.center)
+    assert e_kept < 0.6 * e_even, (e_kept, e_even)

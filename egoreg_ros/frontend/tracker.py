@@ -4,7 +4,8 @@ A registration is slow (0.2-2 s) and gives the pose of a frame that is already o
 finishes. The tracker gives a pose for *every* camera frame in between:
 
 * **Seed**: the registration's inlier 2D-3D correspondences (query keypoints and the map's 3D
-  points). They are carried forward from the registered frame to the newest frame through
+  points), at most ``2 x max_points`` of them, those that fit the registration's pose best
+  (:meth:`Correspondences.best_fitting`). They are carried forward from the registered frame to the newest frame through
   the tracker's own history of recent frames (:meth:`PoseTracker.carry_forward`, run in the
   registration worker's thread, so the camera callback never pays for the catch-up), then
   handed over with :meth:`PoseTracker.reseed`; the next :meth:`PoseTracker.push` merges them
@@ -77,6 +78,22 @@ class Correspondences:
         if len(self) <= cap:
             return self
         return self.subset(np.unique(np.linspace(0, len(self) - 1, cap).round().astype(int)))
+
+    def best_fitting(self, cap: int, camera: CameraPose, qvec, tvec) -> "Correspondences":
+        """At most ``cap`` of them: those with the smallest reprojection error under the pose
+        (qvec, tvec), in their order (all when there are fewer).
+
+        A registration's pose rests on all its inliers (800-2000 for XFeat), so it is far more
+        precise than any one of them, and its residuals measure each correspondence's own error
+        (keypoint and map point): on the 20 s night walk the XFeat inliers' residuals correlate
+        0.98-1.00 with their errors against the ground-truth pose. Tracking keeps a few of them
+        for a long time, so it should keep the precise ones, not a sample of all."""
+        if len(self) <= cap:
+            return self
+        uv, z = camera.with_pose(qvec, tvec).project(self.points3d)
+        err = np.linalg.norm(uv - np.asarray(self.points2d, np.float64), axis=1)
+        err = np.where((z > 0) & np.isfinite(err), err, np.inf)
+        return self.subset(np.sort(np.argsort(err, kind="stable")[:cap]))
 
 
 @dataclass(frozen=True)
