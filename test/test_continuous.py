@@ -184,7 +184,7 @@ def test_tracking_lost_on_a_blank_frame_then_recovered_by_the_next_registration(
 
 def test_a_reseed_carries_at_most_twice_the_tracked_set(localizer, walk):
     """The carry costs per point and frame: a registration's 800-1000 inliers are thinned to
-    2 x track_max_points (evenly over them) before they are carried, the tracker keeps
+    2 x track_max_points (the best-fitting ones) before they are carried, the tracker keeps
     track_max_points of them."""
     _, gt, frames = walk
     cfg = LocalizerConfig(map_path=localizer.config.map_path, method="sift", track_max_points=20)
