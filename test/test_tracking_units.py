@@ -257,3 +257,93 @@ def test_carry_forward_catches_up_with_frames_pushed_while_it_runs():
     out2 = tr.carry_forward(corr, until_seq=2)
     assert out2.seq == 2
     np.testing.assert_allclose(out2.points2d, pts + [2.0, 0.0], atol=0.2)
+
+
+def _least_squares_center(cam, points2d, points3d, qvec, tvec):
+    """The camera centre that minimises the squared reprojection error of the points, by OpenCV's
+    LM run to convergence from (qvec, tvec): an independent check of the tracker's PnP."""
+    import cv2
+    rv, _ = cv2.Rodrigues(quat_to_rotmat(qvec))
+    tv = np.asarray(tvec, np.float64).reshape(3, 1).copy()
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
+    rv, tv = cv2.solvePnPRefineLM(np.asarray(points3d, np.float64).reshape(-1, 1, 3),
+                                  np.asarray(points2d, np.float64).reshape(-1, 1, 2), cam.K, None, rv, tv,
+                                  criteria=crit)
+    return -cv2.Rodrigues(rv)[0].T @ tv.ravel()
+
+
+def test_motion_only_pnp_returns_the_least_squares_pose_of_its_inliers():
+    """With 1 px noise and the 3 px threshold, RANSAC's inliers (those of a minimal sample's pose)
+    differ from the refined pose's; refined once on RANSAC's, the pose was several mm (sigma 6 mm
+    here; 4-13 cm on the 20 s night walk) from the least-squares pose of the inliers it returned,
+    a jitter its covariance does not describe. Now it is that pose, and consistent with its
+    covariance against the ground truth (mean position NEES near 3)."""
+    cam = _camera(7)
+    X = _points_in_view(cam, 150, seed=8)
+    uv, _ = cam.project(X)
+    rng = np.random.default_rng(9)
+    gaps, sigmas, nees = [], [], []
+    for _ in range(60):
+        p2 = (uv + rng.normal(size=uv.shape)).astype(np.float32)
+        start = _perturbed(cam, rng.normal(size=3) * 0.02, rng.normal(size=3) * 0.005)   # a frame of motion
+        res = motion_only_pnp(p2, X, cam, start.qvec, start.tvec, max_error_px=3.0, min_inliers=12)
+        assert res is not None
+        q, t, mask = res
+        c = cam.with_pose(q, t).center
+        gaps.append(np.linalg.norm(c - _least_squares_center(cam, p2[mask], X[mask], q, t)))
+        C = pose_covariance(quat_to_rotmat(q), t, X[mask], cam.K)[:3, :3]
+        sigmas.append(np.sqrt(np.trace(C)))
+        d = c - cam.center
+        nees.append(d @ np.linalg.solve(C, d))
+    assert np.median(gaps) < 0.05 * np.median(sigmas), (np.median(gaps), np.median(sigmas))
+    assert 1.5 < np.mean(nees) < 4.5, np.mean(nees)
+
+
+def test_a_reseed_keeps_the_inliers_that_fit_the_registration_best():
+    """A registration's pose rests on all its inliers and is far more precise than any one of
+    them (XFeat at night: 1000-2000 inliers of 2.5 px median error, the pose 3-8 cm off): the
+    2 x track_max_points it hands to tracking are the best-fitting ones (here: those with the
+    smallest error against the ground truth), and the tracked pose from them is more accurate
+    than from an even sample. Against ground truth: two thirds of the inliers carry 3 px of
+    noise, one third 0.3 px."""
+    from egoreg_ros.continuous import ContinuousLocalizer, Job, JobResult
+    from egoreg_ros.localizer import PoseResult
+    from egoreg_ros.pose.pnp import estimate_absolute_pose
+
+    cam = _camera(11)
+    n = 900
+    X = _points_in_view(cam, n, seed=12)
+    uv, _ = cam.project(X)
+    rng = np.random.default_rng(13)
+    sigma = np.where(np.arange(n) % 3 == 0, 0.3, 3.0)
+    p2 = (uv + rng.normal(size=uv.shape) * sigma[:, None]).astype(np.float32)
+    est = estimate_absolute_pose(p2, X, cam, max_error_px=12.0)    # the registration: every point
+    assert est is not None and est.num_inliers > 0.95 * n
+
+    class _Map:
+        def xyz(self, ids):
+            return X[np.asarray(ids)]
+
+    class _Localizer:
+        config = LocalizerConfig(track_max_points=50)
+        map = _Map()
+
+    cl = ContinuousLocalizer(_Localizer(), _Localizer.config, frontend=object())
+    cl.tracker._history.append((0, np.zeros((480, 640), np.uint8)))      # the registered frame is the newest
+    ids = np.arange(n)
+    res = PoseResult(True, "", est.qvec, est.tvec, est.covariance, n, n, cam, ["db"],
+                     inlier_points2d=p2, inlier_point_ids=ids)
+    jr = cl.apply(JobResult(Job(0, 0.0, np.zeros((480, 640), np.uint8), cam), "register", res))
+    assert jr.verdict == "provisional", (jr.verdict, jr.reason)
+    seeded, q, t, _ = cl.tracker._pending
+    assert len(seeded) == 100
+    err_all = np.linalg.norm(p2 - uv, axis=1)
+    err_kept = err_all[seeded.point_ids]
+    assert np.median(err_kept) < 0.5 * np.median(err_all), (np.median(err_kept), np.median(err_all))
+    # the tracked pose from the kept ones against the ground truth, and one from an even sample
+    kept = motion_only_pnp(seeded.points2d, seeded.points3d, cam, est.qvec, est.tvec, 3.0)
+    even = np.unique(np.linspace(0, n - 1, 100).round().astype(int))
+    sample = motion_only_pnp(p2[even], X[even], cam, est.qvec, est.tvec, 3.0)
+    e_kept = np.linalg.norm(cam.with_pose(kept[0], kept[1]).center - cam.center)
+    e_even = np.linalg.norm(cam.with_pose(sample[0], sample[1]).center - cam.center)
+    assert e_kept < 0.6 * e_even, (e_kept, e_even)

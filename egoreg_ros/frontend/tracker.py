@@ -4,7 +4,8 @@ A registration is slow (0.2-2 s) and gives the pose of a frame that is already o
 finishes. The tracker gives a pose for *every* camera frame in between:
 
 * **Seed**: the registration's inlier 2D-3D correspondences (query keypoints and the map's 3D
-  points). They are carried forward from the registered frame to the newest frame through
+  points), at most ``2 x max_points`` of them, those that fit the registration's pose best
+  (:meth:`Correspondences.best_fitting`). They are carried forward from the registered frame to the newest frame through
   the tracker's own history of recent frames (:meth:`PoseTracker.carry_forward`, run in the
   registration worker's thread, so the camera callback never pays for the catch-up), then
   handed over with :meth:`PoseTracker.reseed`; the next :meth:`PoseTracker.push` merges them
@@ -15,7 +16,9 @@ finishes. The tracker gives a pose for *every* camera frame in between:
   constant-brightness assumption fails on raw night frames).
 * **Pose**: a motion-only PnP: RANSAC seeded with the previous pose (OpenCV's iterative PnP
   from the extrinsic guess, few iterations: the tracked set is mostly inliers), then
-  Levenberg-Marquardt refinement on the inliers. Points that fail the forward-backward
+  Levenberg-Marquardt refinement on the inliers, repeated on the refined pose's inliers until
+  they no longer change (so the pose is the least-squares pose of the set its covariance is
+  computed over). Points that fail the forward-backward
   check or the reprojection threshold are dropped from the set for good.
 * **Covariance**: ``(J^T J)^-1`` of the reprojection residuals over the inliers, for unit
   pixel noise, directly in the published convention of :mod:`egoreg_ros.pose.covariance`
@@ -75,6 +78,22 @@ class Correspondences:
         if len(self) <= cap:
             return self
         return self.subset(np.unique(np.linspace(0, len(self) - 1, cap).round().astype(int)))
+
+    def best_fitting(self, cap: int, camera: CameraPose, qvec, tvec) -> "Correspondences":
+        """At most ``cap`` of them: those with the smallest reprojection error under the pose
+        (qvec, tvec), in their order (all when there are fewer).
+
+        A registration's pose rests on all its inliers (800-2000 for XFeat), so it is far more
+        precise than any one of them, and its residuals measure each correspondence's own error
+        (keypoint and map point): on the 20 s night walk the XFeat inliers' residuals correlate
+        0.98-1.00 with their errors against the ground-truth pose. Tracking keeps a few of them
+        for a long time, so it should keep the precise ones, not a sample of all."""
+        if len(self) <= cap:
+            return self
+        uv, z = camera.with_pose(qvec, tvec).project(self.points3d)
+        err = np.linalg.norm(uv - np.asarray(self.points2d, np.float64), axis=1)
+        err = np.where((z > 0) & np.isfinite(err), err, np.inf)
+        return self.subset(np.sort(np.argsort(err, kind="stable")[:cap]))
 
 
 @dataclass(frozen=True)
@@ -136,11 +155,17 @@ def residual_sigma_px(points2d: np.ndarray, points3d: np.ndarray, camera: Camera
     return float(np.sqrt(r2 / max(1, 2 * n - 6)))
 
 
+MAX_REFITS = 5   # LM refinements on the refined pose's inliers (stops when they no longer change)
+
+
 def motion_only_pnp(points2d: np.ndarray, points3d: np.ndarray, camera: CameraPose, qvec, tvec,
                     max_error_px: float = 3.0, iterations: int = 50, min_inliers: int = 6):
-    """RANSAC PnP seeded with the pose (qvec, tvec), then LM refinement on the inliers.
+    """RANSAC PnP seeded with the pose (qvec, tvec), then LM refinement on the inliers, repeated
+    on the refined pose's inliers until they no longer change (at most ``MAX_REFITS`` times).
 
-    Returns (qvec, tvec, inlier mask) or None."""
+    Returns (qvec, tvec, inlier mask) or None; the mask is the points within ``max_error_px`` of
+    the returned pose (in front of it), which is the least-squares pose of those points when the
+    refits converged."""
     n = len(points2d)
     if n < max(4, min_inliers):
         return None
@@ -159,14 +184,24 @@ def motion_only_pnp(points2d: np.ndarray, points3d: np.ndarray, camera: CameraPo
         return None
     mask = np.zeros(n, bool)
     mask[inl.ravel()] = True
-    rvec, tv = cv2.solvePnPRefineLM(p3[mask], p2[mask], K, None, rvec, tv)
-    proj, _ = cv2.projectPoints(p3, rvec, tv, K, None)
-    err = np.linalg.norm(proj.reshape(-1, 2) - p2.reshape(-1, 2), axis=1)
-    R = cv2.Rodrigues(rvec)[0]
-    depth = (p3.reshape(-1, 3) @ R.T + tv.ravel())[:, 2]
-    mask = (err <= max_error_px) & (depth > 0)
-    if mask.sum() < min_inliers or not np.all(np.isfinite(tv)):
-        return None
+    # refit on the inliers of the refined pose until they no longer change: RANSAC's inliers are
+    # those of a minimal sample's pose, and with points of 1-2 px error a 3 px threshold around
+    # that pose leaves out good points (or keeps bad ones); refined once on them, the pose was
+    # 4 cm (median) to 13 cm (p90) from the least-squares pose of its own returned inliers on the
+    # 20 s night walk (XFeat), a frame-to-frame jitter 3x the converged one that tripped the
+    # motion gate, and not the pose that its covariance (J^T J over those inliers) describes
+    for _ in range(MAX_REFITS):
+        rvec, tv = cv2.solvePnPRefineLM(p3[mask], p2[mask], K, None, rvec, tv)
+        proj, _ = cv2.projectPoints(p3, rvec, tv, K, None)
+        err = np.linalg.norm(proj.reshape(-1, 2) - p2.reshape(-1, 2), axis=1)
+        R = cv2.Rodrigues(rvec)[0]
+        depth = (p3.reshape(-1, 3) @ R.T + tv.ravel())[:, 2]
+        new_mask = (err <= max_error_px) & (depth > 0)
+        if new_mask.sum() < min_inliers or not np.all(np.isfinite(tv)):
+            return None
+        if np.array_equal(new_mask, mask):
+            break
+        mask = new_mask
     return rotmat_to_quat(R), tv.ravel().astype(np.float64), mask
 
 
