@@ -33,6 +33,10 @@ def register(sub) -> None:
     b.add_argument("--max-keypoints", type=int, default=4000, help="SIFT keypoints per image (default 4000)")
     b.add_argument("--overwrite", action="store_true", help="replace an existing map (only once the new one is complete)")
     b.add_argument("--seed", type=int, default=0, help="random seed (SfM, vocabulary)")
+    b.add_argument("--merge-max-rms", type=float, default=1.0, metavar="M",
+                   help="with --align: merge every SfM model whose cameras fit the ground truth within M metres "
+                        "(centre RMS, each model aligned on its own) into one map (default 1.0); 0: keep only "
+                        "the largest model")
     b.add_argument("--resume", action="store_true",
                    help="continue an interrupted build from its work folder: finished feature extraction, "
                         "pair matching and SfM are read back, not recomputed")
@@ -65,7 +69,8 @@ def _build(args) -> int:
                            sift_max_keypoints=args.max_keypoints, seed=args.seed, xfeat_matcher=args.xfeat_matcher,
                            xfeat_max_size=args.xfeat_max_size, retrieval_pairs=args.retrieval_pairs,
                            resume=args.resume, work_dir=args.work_dir, keep_work=args.keep_work,
-                           stop_after=args.stop_after)
+                           stop_after=args.stop_after, merge_models=args.merge_max_rms > 0,
+                           merge_max_rms_m=args.merge_max_rms)
     try:
         executor = executor_from_args(args)
     except ValueError as exc:
