@@ -172,6 +172,9 @@ def _fingerprints(ctx: BuildContext) -> dict:
     st = [(n, *(lambda s: (s.st_size, s.st_mtime_ns))((ctx.images_dir / n).stat())) for n in ctx.names]
     cams = hashlib.sha256(Path(ctx.cameras_csv).read_bytes()).hexdigest() if ctx.cameras_csv else None
     images = hashlib.sha256(json.dumps([str(ctx.images_dir.resolve()), st]).encode()).hexdigest()
+    # the SfM model kept in the work folder is the merged one when the ground truth merges models
+    merge = ([o.merge_models, o.merge_max_rms_m, hashlib.sha256(Path(ctx.align_csv).read_bytes()).hexdigest()]
+             if ctx.align_csv and o.merge_models else None)
     return {
         "extract": {"images": images, "features": sorted(o.features), "sift_max_keypoints": o.sift_max_keypoints,
                     "xfeat_max_keypoints": o.xfeat_max_keypoints, "xfeat_max_size": o.xfeat_max_size},
@@ -182,7 +185,7 @@ def _fingerprints(ctx: BuildContext) -> dict:
                   "pair_chunk": o.pair_chunk, "verify_floor": _verify_floor(o)},
         "reconstruct": {"min_inliers": o.min_num_inliers, "min_registered_fraction": o.min_registered_fraction, "num_threads": o.num_threads,
                         "xfeat_matcher": o.xfeat_matcher, "lighterglue_max_images": o.lighterglue_max_images,
-                        "xfeat_min_shared_points": o.xfeat_min_shared_points},
+                        "xfeat_min_shared_points": o.xfeat_min_shared_points, "merge_models": merge},
     }
 
 
