@@ -26,7 +26,7 @@
     # Dimension of the joint Laplacian embedding (paper: 60).
     embedding_dim: 60
     # Relative residual tolerance of the embedding's eigensolver (ARPACK; 0: exact, dense LAPACK).
-    # At 0.1 the 60-dimensional subspace is far from converged (mean principal cosine ~0.5 to the
+    # At 0.1 the 60-dimensional subspace is far from converged (mean principal cosine 0.5-0.8 to the
     # exact one) and about 3x faster than at 1e-3, which gives the exact subspace
     # (docs/BENCHMARKS.md).
     embedding_eig_tol: 0.1

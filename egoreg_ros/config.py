@@ -41,7 +41,7 @@ class LocalizerConfig:
     embedding_dim: int = _f(60, "Dimension of the joint Laplacian embedding (paper: 60).", range=(1, 1024))
     embedding_eig_tol: float = _f(0.1, "Relative residual tolerance of the embedding's eigensolver (ARPACK; 0: exact, "
                                   "dense LAPACK). At 0.1 the 60-dimensional subspace is far from converged (mean "
-                                  "principal cosine ~0.5 to the exact one) and about 3x faster than at 1e-3, "
+                                  "principal cosine 0.5-0.8 to the exact one) and about 3x faster than at 1e-3, "
                                   "which gives the exact subspace (docs/BENCHMARKS.md).", range=(0.0, 1.0))
     embedding_seed: int = _f(0, "Seed of the start vector of the embedding's eigensolver (ARPACK). At its loose "
                              "default tolerance the matches depend on it (docs/BENCHMARKS.md, the study's "

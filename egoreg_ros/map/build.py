@@ -568,6 +568,8 @@ def reconstruct(ctx: BuildContext, db_path: Path, feats: dict):
     if (sfm / "model" / "images.bin").is_file() and (sfm / "attempt.txt").is_file():
         rec = pycolmap.Reconstruction(str(sfm / "model"))
         attempt = (sfm / "attempt.txt").read_text().strip()
+        if (sfm / "models.json").is_file():
+            ctx.counters["models"] = json.loads((sfm / "models.json").read_text())
         ctx.count("reconstruct", "models_reused")
         log.info("reconstruct: SfM model from the work folder (%d images)", rec.num_reg_images())
     else:
@@ -579,6 +581,7 @@ def reconstruct(ctx: BuildContext, db_path: Path, feats: dict):
         if len(models) > 1 and ctx.gt_cams is not None and ctx.opts.merge_models:
             rec, report = merge_aligned_models(models, ctx.gt_cams, ctx.opts.merge_max_rms_m)
             ctx.counters["models"] = report
+            _atomic_json(sfm / "models.json", report)
             log.info("reconstruct: %d models aligned to the ground truth and merged: %d images (%s)", len(models),
                      rec.num_reg_images(), "; ".join(
                          f"{e['images']} {'merged' if e['merged'] else 'dropped: ' + e['why']}" for e in report))
