@@ -58,3 +58,26 @@ def test_embedding_distances_blocks_components():
     D = embedding_distances(zq, zd, np.array([0, 1, -1]), np.array([0, 0]))
     np.testing.assert_allclose(D[0], [1.0, 5.0])
     assert np.isinf(D[1]).all() and np.isinf(D[2]).all()
+
+
+def test_mutual_nearest_neighbours_against_brute_force():
+    """nearest_neighbor.mutual_nn_matches (the xfeat matcher) against the definition, with exact
+    ties (duplicated descriptors): (i, j) with j the first best column of row i and i the first
+    best row of column j, in query order."""
+    from egoreg_ros.matchers.nearest_neighbor import mutual_nn_matches
+    rng = np.random.default_rng(7)
+    for trial in range(5):
+        a = rng.standard_normal((300, 16)).astype(np.float32)
+        b = rng.standard_normal((250, 16)).astype(np.float32)
+        b[:120] = a[:120] + 0.3 * rng.standard_normal((120, 16)).astype(np.float32)
+        a[200:210] = a[100:110]                    # duplicated query rows: tied at their column
+        a /= np.linalg.norm(a, axis=1, keepdims=True)
+        b /= np.linalg.norm(b, axis=1, keepdims=True)
+        sim = a @ b.T
+        want = [(i, int(np.argmax(sim[i]))) for i in range(len(a))
+                if int(np.argmax(sim[:, int(np.argmax(sim[i]))])) == i]
+        got = mutual_nn_matches(a, b)
+        assert [tuple(map(int, r)) for r in got] == want
+        assert len(want) > 60
+        thr = mutual_nn_matches(a, b, min_sim=0.9)
+        assert all(sim[i, j] > 0.9 for i, j in thr) and set(map(tuple, thr.tolist())) <= set(want)
