@@ -7,7 +7,7 @@ from .base import DbImage, Matcher, QueryFrame, empty_matches
 
 
 def ratio_test_matches(desc_q: np.ndarray, desc_db: np.ndarray, ratio: float = 0.8,
-                       mutual: bool = False, return_ratios: bool = False):
+                       return_ratios: bool = False):
     """(M, 2) pairs (i, j): j is i's nearest neighbour in desc_db and d1 < ratio * d2
     (and, with ``return_ratios``, each pair's d1 / d2).
 
@@ -19,14 +19,11 @@ def ratio_test_matches(desc_q: np.ndarray, desc_db: np.ndarray, ratio: float = 0
     rows = np.arange(len(desc_q))
     nn = np.argmax(sim, axis=1)
     s1 = sim[rows, nn].copy()
-    back = _argmax_columns(desc_q, desc_db) if mutual else None
     sim[rows, nn] = -np.inf                        # (argmax + max is ~8x faster than argpartition)
     s2 = sim.max(axis=1)
     # squared distances of unit vectors: 2 - 2 s
     best, second = np.maximum(2.0 - 2.0 * s1, 0.0), np.maximum(2.0 - 2.0 * s2, 0.0)
     keep = best < (ratio ** 2) * second
-    if mutual:
-        keep &= back[nn] == rows
     i = rows[keep]
     pairs = np.stack([i, nn[keep]], axis=1).astype(np.int64)
     if return_ratios:
@@ -54,12 +51,6 @@ def mutual_nn_matches(desc_q: np.ndarray, desc_db: np.ndarray, min_sim: float = 
     _, first = np.unique(j, return_index=True)
     first = np.sort(first)
     return np.stack([i[first], j[first]], axis=1).astype(np.int64)
-
-
-def _argmax_columns(desc_q: np.ndarray, desc_db: np.ndarray) -> np.ndarray:
-    """argmax over axis 0 of desc_q @ desc_db.T: a second, row-major product is ~3x faster
-    than numpy's strided column reduction."""
-    return np.argmax(desc_db @ desc_q.T, axis=1)
 
 
 class RatioTestMatcher(Matcher):
