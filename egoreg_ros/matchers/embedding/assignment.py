@@ -24,17 +24,14 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import min_weight_full_bipartite_matching
 
+from .laplacian import squared_distances
+
 
 def embedding_distances(zq: np.ndarray, zd: np.ndarray, comp_q: np.ndarray, comp_d: np.ndarray) -> np.ndarray:
     """(p, q) float32 Euclidean distances in the embedding; +inf across components or for
     isolated nodes."""
-    zq = np.nan_to_num(np.asarray(zq, np.float32))
-    zd = np.nan_to_num(np.asarray(zd, np.float32))
-    d2 = zq @ zd.T                 # in place from here: one (p, q) array, no temporaries
-    d2 *= np.float32(-2.0)
-    d2 += np.einsum("ij,ij->i", zq, zq)[:, None]
-    d2 += np.einsum("ij,ij->i", zd, zd)[None, :]
-    dist = np.sqrt(np.maximum(d2, 0.0, out=d2), out=d2)
+    d2 = squared_distances(np.nan_to_num(np.asarray(zq, np.float32)), np.nan_to_num(np.asarray(zd, np.float32)))
+    dist = np.sqrt(d2, out=d2)
     comp_q, comp_d = np.asarray(comp_q), np.asarray(comp_d)
     if (comp_q < 0).any() or (comp_d < 0).any() or len(np.unique(np.concatenate([comp_q, comp_d]))) > 1:
         bad = (comp_q[:, None] != comp_d[None, :]) | (comp_q[:, None] < 0) | (comp_d[None, :] < 0)

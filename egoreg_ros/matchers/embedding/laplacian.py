@@ -314,13 +314,19 @@ def _solve_component(W: sp.csr_matrix, dim: int, tol: float, seed: int = 0) -> t
     return 1.0 - mu, y * dinv[:, None]
 
 
-def joint_embedding(W_qd: sp.spmatrix, W_qq: sp.spmatrix | None = None, dim: int = 60,
-                    tol: float = EIG_TOL, seed: int = 0) -> Embedding:
-    """Solve L z = lambda D z on the graph [[W_qq, W_qd], [W_qd^T, 0]] (see module docstring)."""
+def joint_graph(W_qd: sp.spmatrix, W_qq: sp.spmatrix | None = None) -> sp.csr_matrix:
+    """The (p + q)-node weight matrix [[W_qq, W_qd], [W_qd^T, 0]] (query nodes first), float64."""
     W_qd = sp.csr_matrix(W_qd, dtype=np.float64)
     p, q = W_qd.shape
     W_qq = sp.csr_matrix((p, p)) if W_qq is None else sp.csr_matrix(W_qq, dtype=np.float64)
-    W = sp.bmat([[W_qq, W_qd], [W_qd.T, sp.csr_matrix((q, q))]], format="csr")
+    return sp.bmat([[W_qq, W_qd], [W_qd.T, sp.csr_matrix((q, q))]], format="csr")
+
+
+def joint_embedding(W_qd: sp.spmatrix, W_qq: sp.spmatrix | None = None, dim: int = 60,
+                    tol: float = EIG_TOL, seed: int = 0) -> Embedding:
+    """Solve L z = lambda D z on the graph [[W_qq, W_qd], [W_qd^T, 0]] (see module docstring)."""
+    p, q = W_qd.shape
+    W = joint_graph(W_qd, W_qq)
     deg = np.asarray(W.sum(axis=1)).ravel()
     live = np.flatnonzero(deg > 0)
     comp = np.full(p + q, -1, np.int64)
@@ -357,10 +363,7 @@ def subspace_agreement(W_qd: sp.spmatrix, W_qq: sp.spmatrix | None = None, dim: 
     the mean principal cosine of its subspace to the exact (LAPACK) subspace and to the subspace
     of another start vector (seed + 1), and the largest eigenvalue kept by each (``egoreg bench
     speed --subspace``; docs/BENCHMARKS.md, seed replicates)."""
-    W_qd = sp.csr_matrix(W_qd, dtype=np.float64)
-    p, q = W_qd.shape
-    W_qq = sp.csr_matrix((p, p)) if W_qq is None else sp.csr_matrix(W_qq, dtype=np.float64)
-    W = sp.bmat([[W_qq, W_qd], [W_qd.T, sp.csr_matrix((q, q))]], format="csr")
+    W = joint_graph(W_qd, W_qq)
     _, labels = connected_components(W, directed=False)
     nodes = np.flatnonzero(labels == np.argmax(np.bincount(labels)))
     Wc = W[nodes][:, nodes]
