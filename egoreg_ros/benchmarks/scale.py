@@ -4,8 +4,10 @@ Per size N (``--photos 100,300,1000``), in ``--work DIR``:
 1. the site scene ``egoreg synth --photos N`` (reused when ``DIR/site<N>`` exists; its query
    sequences walk_a and walk_b are the same walks at every N);
 2. ``egoreg map build --features sift,xfeat`` with the ground-truth intrinsics, aligned
-   (retrieval pairs: 20 neighbours per image), in a child process: time by stage (the manifest's),
-   peak RSS of that process (``wait4``; Ray workers, when used, are not included), disk size;
+   (retrieval pairs: 20 neighbours per image), in a child process, in-process or on local Ray
+   (``--build-executor``; an interrupted build of an earlier run is resumed): time by stage (the
+   manifest's), peak RSS of that process (``wait4``) and peak PSS of its whole process tree
+   (Ray's workers included; sampled every 2 s), disk size;
 3. loading: a fresh process opens the map as the node and ``egoreg register`` do
    (``LocalizationMap`` + both retrieval indexes): wall time and peak RSS;
 4. registration: every ``--query-step``-th frame of each sequence, by day and night, for each
@@ -56,19 +58,61 @@ def register(bsub) -> None:
                    help="also measure loading and registration on the largest map repeated F times")
     p.add_argument("--ray-speedup", action="store_true",
                    help="also time extraction and matching on local Ray with 1 and 2 workers (smallest size)")
+    p.add_argument("--build-executor", choices=("local", "ray"), default="local",
+                   help="map builds in-process (local, default: the build's peak RSS is one process's) "
+                        "or on a local Ray instance of all CPUs (ray: what `egoreg map build` does by "
+                        "default when Ray is installed; memory is then the process tree's PSS)")
     p.add_argument("--json", help="write the results here")
     p.set_defaults(func=run)
 
 
-def _child(cmd: list) -> tuple[float, float]:
-    """Run ``cmd``; (wall s, peak RSS MB) of that process."""
+def _tree_pss_mb(root: int) -> float:
+    """Proportional set size (MB) of process ``root`` and all its descendants (shared pages
+    counted once in all: Ray's workers and its object store), from /proc; 0 where unreadable."""
+    children: dict[int, list[int]] = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, IndexError, ValueError):
+            continue
+        children.setdefault(ppid, []).append(int(d.name))
+    total, todo = 0, [root]
+    while todo:
+        pid = todo.pop()
+        todo.extend(children.get(pid, []))
+        try:
+            for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
+                if line.startswith("Pss:"):
+                    total += int(line.split()[1])
+                    break
+        except (OSError, ValueError):
+            pass
+    return total / 1024
+
+
+def _child(cmd: list, sample_s: float = 2.0) -> tuple[float, float, float, list]:
+    """Run ``cmd``; (wall s, peak RSS MB of that process (``wait4``), peak PSS MB of its whole
+    process tree (Ray workers included), the tree's PSS every ``sample_s`` as (s, MB) pairs,
+    thinned to one per 10 s)."""
     t0 = time.perf_counter()
     p = subprocess.Popen(cmd)
-    _, status, ru = os.wait4(p.pid, 0)
+    peak, series = 0.0, []
+    while True:
+        pid, status, ru = os.wait4(p.pid, os.WNOHANG)
+        if pid:
+            break
+        pss = _tree_pss_mb(p.pid)
+        peak = max(peak, pss)
+        t = time.perf_counter() - t0
+        if not series or t - series[-1][0] >= 10.0:
+            series.append((round(t, 1), round(pss, 1)))
+        time.sleep(sample_s)
     p.returncode = os.waitstatus_to_exitcode(status)
     if p.returncode != 0:
         raise RuntimeError(f"{' '.join(map(str, cmd))} failed with status {p.returncode}")
-    return time.perf_counter() - t0, ru.ru_maxrss / 1024
+    return time.perf_counter() - t0, ru.ru_maxrss / 1024, peak, series
 
 
 def _egoreg(*args) -> list:
@@ -255,13 +299,18 @@ def run(args) -> int:
         scene, map_dir = work / f"site{n}", work / f"map{n}"
         r = {"photos": n}
         if not (scene / "scene.json").is_file():
-            r["synth_s"], r["synth_rss_mb"] = _child(_egoreg("synth", "--out", scene, "--photos", n,
-                                                             "--seed", args.seed))
+            r["synth_s"], r["synth_rss_mb"], _, _ = _child(_egoreg("synth", "--out", scene, "--photos", n,
+                                                                   "--seed", args.seed))
         if not (map_dir / "manifest.json").is_file():
-            r["build_wall_s"], r["build_rss_mb"] = _child(_egoreg(
+            executor = ["--no-ray"] if args.build_executor == "local" else []
+            if (map_dir.parent / f"{map_dir.name}.work").is_dir():
+                executor.append("--resume")      # an interrupted build of this bench: continue it
+            (r["build_wall_s"], r["build_rss_mb"], r["build_tree_pss_mb"],
+             r["build_pss_series"]) = _child(_egoreg(
                 "map", "build", "--images", scene / "images", "--cameras", scene / "cameras.csv",
                 "--align", scene / "cameras.csv", "--features", args.features, "--out", map_dir,
-                "--matching", "retrieval", "--seed", args.seed, "--no-ray"))
+                "--matching", "retrieval", "--seed", args.seed, *executor))
+            r["build_executor"] = args.build_executor
         man = json.loads((map_dir / "manifest.json").read_text())
         st = man["stats"]
         r.update({"stage_s": st["timings"], "registered_images": st["registered_images"],
@@ -319,7 +368,9 @@ def _print(r: dict) -> None:
     print(f"\n== {r['photos']} photos: {r['registered_images']} registered, {r['points3D']} points, "
           f"{r['pairs']} pairs ({r['matching']}), {r['verified_pairs']} verified")
     print("  build: " + ", ".join(f"{k[:-2]} {v:.0f} s" for k, v in t.items())
-          + f"; peak RSS {r.get('build_rss_mb') or r.get('build_peak_rss_mb') or 0:.0f} MB; disk {r['disk_mb']:.0f} MB")
+          + f"; peak RSS {r.get('build_rss_mb') or r.get('build_peak_rss_mb') or 0:.0f} MB"
+          + (f" (process tree PSS {r['build_tree_pss_mb']:.0f} MB)" if r.get("build_tree_pss_mb") else "")
+          + f"; disk {r['disk_mb']:.0f} MB")
     print(f"  load: {r['load']['load_s']:.2f} s, {r['load']['rss_mb']:.0f} MB RSS")
     def fmt(v, f):
         return "-" if v is None else format(v, f)
