@@ -68,7 +68,8 @@ class Localizer:
                            f"{', '.join(map.feature_kinds)}; rebuild with `egoreg map build --features sift,{self.kind}`")
         self.retrieval = map.retrieval(self.kind)
         self.extractor = extractor_for_config(config)
-        self.matcher = matcher_for_config(config)
+        # against a map only keypoints with a 3D point can match (xfeat: matched among those only)
+        self.matcher = matcher_for_config(config, map_points_only=True)
 
     def warm_up(self) -> "Localizer":
         """Load what the first registration would otherwise load on the way: the map's arrays for

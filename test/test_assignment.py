@@ -81,3 +81,40 @@ def test_mutual_nearest_neighbours_against_brute_force():
         assert len(want) > 60
         thr = mutual_nn_matches(a, b, min_sim=0.9)
         assert all(sim[i, j] > 0.9 for i, j in thr) and set(map(tuple, thr.tolist())) <= set(want)
+
+
+def test_xfeat_matcher_against_a_map_matches_only_keypoints_with_a_3d_point():
+    """XFeatMNNMatcher with map_points_only (what the Localizer builds): the mutual nearest
+    neighbours among the database keypoints that have a 3D point, by the definition on that
+    subset, returned with the database image's own keypoint indices; without it (2D-2D pairs,
+    no 3D points) every keypoint takes part."""
+    from egoreg_ros.config import LocalizerConfig
+    from egoreg_ros.features.base import Features
+    from egoreg_ros.matchers import DbImage, QueryFrame, get_matcher, matcher_for_config
+    rng = np.random.default_rng(3)
+    a = rng.standard_normal((200, 16)).astype(np.float32)
+    b = rng.standard_normal((300, 16)).astype(np.float32)
+    b[::2][:100] = a[:100] + 0.4 * rng.standard_normal((100, 16)).astype(np.float32)
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    b /= np.linalg.norm(b, axis=1, keepdims=True)
+
+    def feats(d):
+        n = len(d)
+        return Features(rng.uniform(0, 100, (n, 2)).astype(np.float32), np.ones(n, np.float32),
+                        np.zeros(n, np.float32), d, np.ones(n, np.float32), (100, 100), "xfeat")
+    ids = np.where(rng.random(300) < 0.6, np.arange(300), -1)
+    q, db = QueryFrame(None, feats(a)), DbImage("b", feats(b), ids)
+    sel = np.flatnonzero(ids >= 0)
+    sim = a @ b[sel].T
+    want = [(i, int(sel[np.argmax(sim[i])])) for i in range(len(a))
+            if int(np.argmax(sim[:, int(np.argmax(sim[i]))])) == i]
+    matcher = matcher_for_config(LocalizerConfig(method="xfeat"), map_points_only=True)
+    got = matcher.match(q, db)
+    assert [tuple(map(int, r)) for r in got] == want and len(want) > 30
+    assert (ids[got[:, 1]] >= 0).all()
+    # 2D-2D (no 3D points known: -1 everywhere): every keypoint is matched, as before
+    plain = get_matcher("xfeat").match(q, DbImage("b", feats(b), np.full(300, -1)))
+    sim_all = a @ b.T
+    assert [tuple(map(int, r)) for r in plain] == [
+        (i, int(np.argmax(sim_all[i]))) for i in range(len(a))
+        if int(np.argmax(sim_all[:, int(np.argmax(sim_all[i]))])) == i]

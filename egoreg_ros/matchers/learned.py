@@ -24,12 +24,21 @@ class XFeatMNNMatcher(Matcher):
     """
     name = "xfeat"
     feature_kind = "xfeat"
-    default_conf = {"min_cossim": -1.0}
+    default_conf = {"min_cossim": -1.0, "map_points_only": False}
 
     def match(self, query: QueryFrame, db: DbImage) -> np.ndarray:
+        """``map_points_only`` (the localizer's setting): the database side is only its
+        keypoints with a 3D point (``DbImage.point3D_ids >= 0``), the only ones a 2D-3D match
+        can use: mutual nearest neighbours among them (35 % fewer columns on a typical map image,
+        0.39 -> 0.32 s per night registration; docs/BENCHMARKS.md, "xfeat: map points only")."""
         _check_kind(self.name, query.features, db.features)
-        return mutual_nn_matches(query.features.descriptors, db.features.descriptors,
-                                 self.conf["min_cossim"])
+        desc = db.features.descriptors
+        if not self.conf["map_points_only"]:
+            return mutual_nn_matches(query.features.descriptors, desc, self.conf["min_cossim"])
+        sel = np.flatnonzero(np.asarray(db.point3D_ids) >= 0)
+        m = mutual_nn_matches(query.features.descriptors, desc[sel], self.conf["min_cossim"])
+        m[:, 1] = sel[m[:, 1]]
+        return m
 
 
 class LighterGlueMatcher(Matcher):
