@@ -223,3 +223,25 @@ def test_sfm_models_aligned_one_by_one_are_merged_into_one_map(synthetic_scene, 
     kept, report = merge_aligned_models([a, b], gt, max_rms_m=1e-9)
     assert sorted(kept.reg_image_ids()) == sorted(first)
     assert report[1]["merged"] is False and "RMS" in report[1]["why"]
+
+
+def test_scale_benchmark_counts_the_memory_of_the_whole_process_tree():
+    """``egoreg bench scale`` reports a Ray build's memory as the PSS of the build's process
+    tree: a child process holding 300 MB of touched memory in a grandchild is counted (the
+    grandchild waits on its stdin, so nothing here depends on timing)."""
+    import subprocess
+    import sys
+
+    from egoreg_ros.benchmarks.scale import _tree_pss_mb
+    code = ("import subprocess, sys; p = subprocess.Popen([sys.executable, '-c', "
+            "'import numpy as np, sys; a = np.ones(300 * 2**20 // 8); print(1, flush=True); sys.stdin.read()'], "
+            "stdin=subprocess.PIPE, stdout=subprocess.PIPE); print(p.stdout.readline().decode().strip(), flush=True); "
+            "sys.stdin.read(); p.stdin.close(); p.wait()")
+    parent = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+    try:
+        assert parent.stdout.readline().strip() == b"1"      # the grandchild has touched its 300 MB
+        assert _tree_pss_mb(parent.pid) > 280
+        assert _tree_pss_mb(2 ** 22 + 12345) == 0            # no such process
+    finally:
+        parent.stdin.close()
+        parent.wait(timeout=60)
