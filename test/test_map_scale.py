@@ -245,3 +245,28 @@ def test_scale_benchmark_counts_the_memory_of_the_whole_process_tree():
     finally:
         parent.stdin.close()
         parent.wait(timeout=60)
+
+
+def test_stacked_descriptors_and_extras_equal_their_concatenation(tmp_path):
+    """The map build's one-copy stacking (vocabulary training data, extras read back from the
+    work folder) gives exactly np.concatenate of the per-image arrays, views included."""
+    from egoreg_ros.map.build import BuildContext, MapError, _feature_file, _stacked_extras, stacked_float32
+    rng = np.random.default_rng(0)
+    per = [rng.standard_normal((n, 8)).astype(np.float16) for n in (5, 0, 7, 3)]
+    every, views = stacked_float32(per)
+    assert every.dtype == np.float32
+    np.testing.assert_array_equal(every, np.concatenate([p.astype(np.float32) for p in per]))
+    for v, p in zip(views, per):
+        assert v.base is every
+        np.testing.assert_array_equal(v, p.astype(np.float32))
+    ctx = BuildContext.__new__(BuildContext)
+    ctx.work = tmp_path
+    (tmp_path / "features").mkdir()
+    ctx_rows = [rng.standard_normal((len(p), 4)).astype(np.float16) for p in per]
+    for i, c in enumerate(ctx_rows):
+        np.savez(_feature_file(ctx, i), **{"sift.extra.context": c, "sift.extra.flag": np.arange(len(c))})
+    got = _stacked_extras(ctx, list(range(len(per))), "sift", [len(p) for p in per])
+    np.testing.assert_array_equal(got["context"], np.concatenate(ctx_rows))
+    np.testing.assert_array_equal(got["flag"], np.concatenate([np.arange(len(c)) for c in ctx_rows]))
+    with pytest.raises(MapError, match="rows"):
+        _stacked_extras(ctx, [0, 2], "sift", [5, 6])

@@ -349,6 +349,29 @@ def _load_extras(ctx: BuildContext, i: int, kind: str) -> dict:
         return {k[len(pre):]: z[k] for k in z.files if k.startswith(pre)}
 
 
+def _stacked_extras(ctx: BuildContext, rows: list, kind: str, counts: list) -> dict:
+    """The extras (per-keypoint arrays, e.g. context descriptors) of the images ``rows`` (their
+    file indexes; ``counts`` keypoints each), read back from the work folder into one array per
+    key, filled image by image (one copy in memory, not the per-image arrays plus their
+    concatenation)."""
+    out: dict = {}
+    start = 0
+    for i, n in zip(rows, counts):
+        e = _load_extras(ctx, i, kind)
+        if not out:
+            if not e:
+                return {}
+            out = {k: np.empty((sum(counts),) + v.shape[1:], v.dtype) for k, v in e.items()}
+        if set(e) != set(out):
+            raise MapError(f"work folder: image {i} has {kind} extras {sorted(e)}, the others {sorted(out)}")
+        for k, v in e.items():
+            if len(v) != n:
+                raise MapError(f"work folder: {kind} extras {k!r} of image {i} have {len(v)} rows for {n} keypoints")
+            out[k][start:start + n] = v
+        start += n
+    return out
+
+
 # ---------------------------------------------------------------- 2. match
 def _database(ctx: BuildContext, feats: dict) -> tuple[Path, dict, dict]:
     """A fresh COLMAP database of the images (cameras as given or guessed) with their SIFT
@@ -410,9 +433,23 @@ def select_pairs(ctx: BuildContext, feats: dict, method: str) -> list[tuple[str,
                     pairs.add((i, j))
         return [(names[i], names[j]) for i, j in sorted(pairs)]
     if method == "retrieval":
-        return retrieval_pairs(names, [np.asarray(feats[m]["sift"].descriptors, np.float32) for m in names],
+        return retrieval_pairs(names, [feats[m]["sift"].descriptors for m in names],
                                ctx.opts.retrieval_pairs, ctx.opts.seed)
     raise InputError(f"unknown matching mode {ctx.opts.matching!r}")
+
+
+def stacked_float32(arrays: list) -> tuple[np.ndarray, list]:
+    """Rows of every array in one float32 array, and each array's rows as a view of it: one
+    float32 copy of a map's descriptors where ``np.concatenate`` of float32 copies made two
+    (at 1,000 photos, 2 GB of SIFT descriptors each: the vocabulary's training data)."""
+    sizes = [len(a) for a in arrays]
+    out = np.empty((sum(sizes), arrays[0].shape[1] if arrays else 0), np.float32)
+    views, start = [], 0
+    for a, n in zip(arrays, sizes):
+        out[start:start + n] = a
+        views.append(out[start:start + n])
+        start += n
+    return out, views
 
 
 def retrieval_pairs(names: list, descs: list, per_image: int, seed: int) -> list[tuple[str, str]]:
@@ -420,7 +457,8 @@ def retrieval_pairs(names: list, descs: list, per_image: int, seed: int) -> list
     from ..retrieval import RetrievalIndex
     from ..retrieval.vocab_tree import train_vocabulary
     t0 = time.perf_counter()
-    index = RetrievalIndex.build(train_vocabulary(np.concatenate(descs), seed=seed), descs)
+    every, descs = stacked_float32(descs)
+    index = RetrievalIndex.build(train_vocabulary(every, seed=seed), descs)
     V = index.db_vectors
     S = np.asarray((V @ V.T).todense())
     np.fill_diagonal(S, -np.inf)
@@ -734,13 +772,12 @@ def write(ctx: BuildContext, out, overwrite: bool, rec, attempt: str, xf: dict |
         writer.save_npz("points3D.npz", {"ids": ids, "xyz": xyz, "track_length": track})
         for kind, pids in kinds.items():
             fl = [feats[n][kind] for n in reg]
-            per = [_load_extras(ctx, row[n], kind) for n in reg]
-            extras = ({k: np.concatenate([e[k] for e in per]) for k in per[0]} if per and per[0] else {})
+            extras = _stacked_extras(ctx, [row[n] for n in reg], kind, [len(f) for f in fl])
             writer.write_features(kind, reg, fl, pids, extras=extras)
-            del per, extras
+            del extras
             t1 = time.perf_counter()
-            descs = [np.asarray(f.descriptors, np.float32) for f in fl]
-            vocab = train_vocabulary(np.concatenate(descs), seed=ctx.opts.seed)
+            every, descs = stacked_float32([f.descriptors for f in fl])
+            vocab = train_vocabulary(every, seed=ctx.opts.seed)
             index = RetrievalIndex.build(vocab, descs)
             writer.save_npz(f"retrieval/{kind}.npz", index_to_arrays(index))
             retrieval_info[kind] = {"words": vocab.num_words,
@@ -749,7 +786,7 @@ def write(ctx: BuildContext, out, overwrite: bool, rec, attempt: str, xf: dict |
                                     "weighting": "tf-idf, L2-normalised, cosine score (inverted file)"}
             log.info("write: %s features of %d images, retrieval index of %d words (%.1f s)", kind, len(reg),
                      vocab.num_words, time.perf_counter() - t1)
-            del descs, index
+            del every, descs, index
         ctx.timings["write_s"] = time.perf_counter() - t0
         ctx.timings["write_cpu_s"] = time.process_time() - ctx.cpu_write_start
         ctx.timings["total_s"] = time.perf_counter() - t_start
