@@ -28,6 +28,10 @@ def register(sub) -> None:
                    help="matcher of map image pairs whose XFeat matches are triangulated (xfeat_lg: LighterGlue, "
                         "more points; xfeat: mutual nearest neighbours, several times faster; auto (default): "
                         "xfeat_lg up to 50 images, xfeat above)")
+    b.add_argument("--xfeat-pairs-per-image", type=int, default=20, metavar="K",
+                   help="XFeat points are triangulated from the matches of each map image with its K most "
+                        "covisible images (those sharing the most SfM points; default 20; 0: every pair "
+                        "sharing 15 points, which grows quadratically with the map)")
     b.add_argument("--xfeat-max-size", type=int, default=1024,
                    help="XFeat input resolution for the map images, longer side (default 1024)")
     b.add_argument("--max-keypoints", type=int, default=4000, help="SIFT keypoints per image (default 4000)")
@@ -65,9 +69,12 @@ def _build(args) -> int:
     feats = [f.strip() for f in args.features.split(",") if f.strip()]
     if args.retrieval_pairs < 1:
         raise CliError("--retrieval-pairs must be >= 1")
+    if args.xfeat_pairs_per_image < 0:
+        raise CliError("--xfeat-pairs-per-image must be >= 0")
     opts = MapBuildOptions(features=feats, matching=args.matching, single_camera=args.single_camera,
                            sift_max_keypoints=args.max_keypoints, seed=args.seed, xfeat_matcher=args.xfeat_matcher,
                            xfeat_max_size=args.xfeat_max_size, retrieval_pairs=args.retrieval_pairs,
+                           xfeat_pairs_per_image=args.xfeat_pairs_per_image,
                            resume=args.resume, work_dir=args.work_dir, keep_work=args.keep_work,
                            stop_after=args.stop_after, merge_models=args.merge_max_rms > 0,
                            merge_max_rms_m=args.merge_max_rms)

@@ -88,6 +88,7 @@ class MapBuildOptions:
     xfeat_matcher: str = "auto"       # xfeat_lg | xfeat (mutual NN) | auto: LighterGlue up to lighterglue_max_images
     lighterglue_max_images: int = 50
     xfeat_min_shared_points: int = 15  # match map image pairs sharing this many SIFT points
+    xfeat_pairs_per_image: int = 20    # ... each image with its this many most covisible ones (0: all such pairs)
     match_max_ratio: float = 0.8      # COLMAP's SiftMatchingOptions
     match_max_distance: float = 0.7
     min_num_matches: int = 15
@@ -183,9 +184,12 @@ def _fingerprints(ctx: BuildContext) -> dict:
                   "cameras": cams, "single_camera": o.single_camera, "ratio": o.match_max_ratio,
                   "distance": o.match_max_distance, "min_matches": o.min_num_matches,
                   "pair_chunk": o.pair_chunk, "verify_floor": _verify_floor(o)},
-        "reconstruct": {"min_inliers": o.min_num_inliers, "min_registered_fraction": o.min_registered_fraction, "num_threads": o.num_threads,
-                        "xfeat_matcher": o.xfeat_matcher, "lighterglue_max_images": o.lighterglue_max_images,
-                        "xfeat_min_shared_points": o.xfeat_min_shared_points, "merge_models": merge},
+        "reconstruct": {"min_inliers": o.min_num_inliers, "min_registered_fraction": o.min_registered_fraction,
+                        "num_threads": o.num_threads, "merge_models": merge},
+        # the XFeat pairs' options: a change re-matches XFeat pairs over the kept SfM model
+        "xfeat": {"xfeat_matcher": o.xfeat_matcher, "lighterglue_max_images": o.lighterglue_max_images,
+                  "xfeat_min_shared_points": o.xfeat_min_shared_points,
+                  "xfeat_pairs_per_image": o.xfeat_pairs_per_image},
     }
 
 
@@ -207,7 +211,7 @@ def _open_work(ctx: BuildContext) -> None:
         if state.get("names") != ctx.names:
             raise InputError(f"{ctx.work} was made from other images ({len(state.get('names', []))} names); "
                              "remove it or build without --resume")
-        stages = ("extract", "match", "reconstruct")
+        stages = ("extract", "match", "reconstruct", "xfeat")
         for k, stage in enumerate(stages):
             old = state.get("fingerprints", {}).get(stage)
             if old != fp[stage]:
@@ -234,7 +238,7 @@ def _open_work(ctx: BuildContext) -> None:
 
 
 _STAGE_WORK = {"extract": ["features"], "match": ["pairs.txt", "matches", "database.db"],
-               "reconstruct": ["sfm", "xfeat_matches"]}
+               "reconstruct": ["sfm", "xfeat_matches"], "xfeat": ["xfeat_matches"]}
 
 
 def _drop_work(work: Path, stages) -> None:
@@ -659,7 +663,8 @@ def _xfeat_points(ctx: BuildContext, rec, names: list, feats: dict) -> dict:
     from .tasks import xfeat_match_task
     from .triangulation import covisible_pairs, triangulate_features
     matcher = _xfeat_matcher(ctx, len(names))
-    pairs = [(a, b) for a, b, _ in covisible_pairs(rec, min_shared=ctx.opts.xfeat_min_shared_points)]
+    pairs = [(a, b) for a, b, _ in covisible_pairs(rec, min_shared=ctx.opts.xfeat_min_shared_points,
+                                                   per_image=ctx.opts.xfeat_pairs_per_image)]
     ch = max(1, ctx.opts.pair_chunk)
     chunks = [pairs[i:i + ch] for i in range(0, len(pairs), ch)]
     key = hashlib.sha256(json.dumps([matcher, pairs]).encode()).hexdigest()[:16]

@@ -155,13 +155,27 @@ def triangulate_features(reconstruction, features: dict[str, Features],
                               np.asarray(lengths, np.int64), np.asarray(errors, np.float64), verified)
 
 
-def covisible_pairs(reconstruction, min_shared: int = 15) -> list[tuple[str, str, int]]:
+def covisible_pairs(reconstruction, min_shared: int = 15, per_image: int = 0) -> list[tuple[str, str, int]]:
     """Map-image pairs that share at least ``min_shared`` 3D points of the SfM (e.g. SIFT),
-    most shared first: the pairs worth matching with a second feature set."""
+    most shared first: the pairs worth matching with a second feature set.
+
+    ``per_image`` > 0: only the union of each image's ``per_image`` most covisible partners (ties
+    by name), so the pairs grow linearly with the map (1,000 photos of one site: 117,752 pairs
+    sharing 15 points, 118 per image, against 35 per image at 300 photos)."""
     counts: Counter = Counter()
     for point in reconstruction.points3D.values():
         images = sorted({el.image_id for el in point.track.elements})
         counts.update(combinations(images, 2))
     name = {i: im.name for i, im in reconstruction.images.items()}
-    pairs = [(name[a], name[b], n) for (a, b), n in counts.items() if n >= min_shared]
-    return sorted(pairs, key=lambda p: (-p[2], p[0], p[1]))
+    pairs = sorted(((name[a], name[b], n) for (a, b), n in counts.items() if n >= min_shared),
+                   key=lambda p: (-p[2], p[0], p[1]))
+    if per_image <= 0:
+        return pairs
+    taken: Counter = Counter()
+    keep = set()
+    for k, (a, b, _) in enumerate(pairs):          # most shared first: each image's best partners
+        if taken[a] < per_image or taken[b] < per_image:
+            keep.add(k)
+        taken[a] += 1
+        taken[b] += 1
+    return [pr for k, pr in enumerate(pairs) if k in keep]
