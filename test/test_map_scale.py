@@ -270,3 +270,58 @@ def test_stacked_descriptors_and_extras_equal_their_concatenation(tmp_path):
     np.testing.assert_array_equal(got["flag"], np.concatenate([np.arange(len(c)) for c in ctx_rows]))
     with pytest.raises(MapError, match="rows"):
         _stacked_extras(ctx, [0, 2], "sift", [5, 6])
+
+
+def test_covisible_pairs_per_image_keep_each_images_most_covisible_partners():
+    """The XFeat pairs of a large map: with ``per_image`` K, a pair is kept exactly when it is
+    among the K most covisible partners (by shared SfM points) of one of its two images."""
+    from types import SimpleNamespace as NS
+
+    from egoreg_ros.map.triangulation import covisible_pairs
+    rng = np.random.default_rng(5)
+    n_img = 12
+    points = {}
+    for p in range(3000):                       # points seen by 2-4 images near each other
+        first = int(rng.integers(0, n_img))
+        ims = sorted({(first + int(d)) % n_img for d in rng.integers(0, 5, size=int(rng.integers(2, 5)))})
+        points[p] = NS(track=NS(elements=[NS(image_id=i) for i in ims]))
+    rec = NS(points3D=points, images={i: NS(name=f"im{i:02d}") for i in range(n_img)})
+    every = covisible_pairs(rec, min_shared=15)
+    shared = {(a, b): n for a, b, n in every}
+    for K in (1, 3, 5):
+        got = {(a, b) for a, b, _ in covisible_pairs(rec, min_shared=15, per_image=K)}
+        want = set()
+        for i in range(n_img):
+            me = f"im{i:02d}"
+            mine = sorted(((n, a, b) for (a, b), n in shared.items() if me in (a, b)), key=lambda t: (-t[0], t[1], t[2]))
+            want |= {(a, b) for _, a, b in mine[:K]}
+        assert got == want and len(got) < len(every)
+    assert covisible_pairs(rec, min_shared=15, per_image=0) == every
+
+
+def test_resume_with_other_xfeat_pairs_keeps_the_sfm_model(tmp_path):
+    """A resumed build whose XFeat pair options changed re-matches the XFeat pairs only: the
+    features, the SIFT matches and the SfM model of the work folder stay; an SfM option change
+    drops the model and the XFeat matches with it."""
+    from egoreg_ros.map.build import BuildContext, _open_work
+    img = tmp_path / "images"
+    img.mkdir()
+    for n in ("a.jpg", "b.jpg"):
+        (img / n).write_bytes(b"x")
+
+    def ctx(**opts):
+        return BuildContext(img, ["a.jpg", "b.jpg"], None, None, None, None, MapBuildOptions(resume=True, **opts),
+                            tmp_path / "work", None)
+    _open_work(ctx())
+    work = tmp_path / "work"
+    for d in ("features", "matches", "sfm", "xfeat_matches"):
+        (work / d).mkdir(exist_ok=True)
+        (work / d / "done").write_text("1")
+    (work / "pairs.txt").write_text("a.jpg\tb.jpg\n")
+    _open_work(ctx(xfeat_pairs_per_image=5))
+    assert [(work / d / "done").exists() for d in ("features", "matches", "sfm", "xfeat_matches")] == \
+        [True, True, True, False]
+    (work / "xfeat_matches" / "done").write_text("1")
+    _open_work(ctx(xfeat_pairs_per_image=5, min_registered_fraction=0.5))
+    assert [(work / d / "done").exists() for d in ("features", "matches", "sfm", "xfeat_matches")] == \
+        [True, True, False, False]
