@@ -30,7 +30,7 @@ class XFeatMNNMatcher(Matcher):
         """``map_points_only`` (the localizer's setting): the database side is only its
         keypoints with a 3D point (``DbImage.point3D_ids >= 0``), the only ones a 2D-3D match
         can use: mutual nearest neighbours among them (35 % fewer columns on a typical map image,
-        0.39 -> 0.32 s per night registration; docs/BENCHMARKS.md, "xfeat: map points only")."""
+        0.39 -> 0.31 s per night registration; docs/BENCHMARKS.md, "xfeat: map points only")."""
         _check_kind(self.name, query.features, db.features)
         desc = db.features.descriptors
         if not self.conf["map_points_only"]:
