@@ -41,6 +41,26 @@ def test_lazy_loading_returns_the_eager_arrays(synthetic_xfeat_map):
     np.testing.assert_array_equal(lazy.points_xyz, eager.points_xyz)
 
 
+
+def test_db_image_extras_are_decoded_when_read(synthetic_xfeat_map):
+    """A method that does not use an extra does not pay for decoding it on every retrieved image;
+    one that does gets the rows dequantised from the map's int8 + scale (independently here)."""
+    m = LocalizationMap(synthetic_xfeat_map)
+    K = m._kind("sift")
+    assert K.extras, "the fixture map has no extras to test"
+    db = m.db_image(0, "sift")
+    assert db.extras._decoded == {}                     # nothing decoded by retrieval
+    s, e = int(K.offsets[0]), int(K.offsets[1])
+    for name, (values, scale) in K.extras.items():
+        want = np.asarray(values[s:e], np.float32)
+        if scale is not None:
+            want = want * np.asarray(scale[s:e], np.float32)[:, None] / 127.0
+        np.testing.assert_allclose(db.extras[name], want, rtol=1e-6)
+        assert db.extras.get(name) is db.extras[name]   # decoded once
+    db.extras["computed"] = np.ones((e - s, 3), np.float32)
+    assert set(db.extras) == set(K.extras) | {"computed"} and len(db.extras) == len(K.extras) + 1
+    assert db.extras.get("absent") is None and "absent" not in db.extras
+
 def test_resume_recomputes_nothing_finished(synthetic_scene, synthetic_map, tmp_path):
     cams = synthetic_scene / "cameras.csv"
     out, work = tmp_path / "m", tmp_path / "m.work"

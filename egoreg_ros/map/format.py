@@ -57,6 +57,7 @@ import tempfile
 import zipfile
 import zlib
 from collections import OrderedDict
+from collections.abc import MutableMapping
 from pathlib import Path
 
 import numpy as np
@@ -171,6 +172,42 @@ def quantize_rows(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def dequantize_rows(q: np.ndarray, scale: np.ndarray) -> np.ndarray:
     return np.asarray(q, np.float32) * (np.asarray(scale, np.float32)[:, None] / 127.0)
+
+
+class _LazyExtras(MutableMapping):
+    """A database image's extras (name -> float32 rows), each decoded from the map's arrays when
+    first read: a method that does not use an extra (``sift`` and the context descriptors of
+    the embedding methods) does not pay for it on every retrieved image. Values set by a
+    matcher (``extras[k] = ...``) are kept as given."""
+
+    def __init__(self, sources: dict):
+        self._sources = dict(sources)       # name -> (values, per-row scale or None), this image's rows
+        self._decoded: dict = {}
+
+    def __getitem__(self, key):
+        if key not in self._decoded:
+            values, scale = self._sources[key]      # KeyError for an extra the map does not have
+            self._decoded[key] = (np.asarray(values, np.float32) if scale is None
+                                  else dequantize_rows(values, scale))
+        return self._decoded[key]
+
+    def __setitem__(self, key, value):
+        self._decoded[key] = value
+
+    def __delitem__(self, key):
+        if key not in self._decoded and key not in self._sources:
+            raise KeyError(key)
+        self._decoded.pop(key, None)
+        self._sources.pop(key, None)
+
+    def __iter__(self):
+        return iter(list(self._sources) + [k for k in self._decoded if k not in self._sources])
+
+    def __len__(self):
+        return len(set(self._sources) | set(self._decoded))
+
+    def __repr__(self):
+        return f"_LazyExtras({sorted(self)})"
 
 
 class MapWriter:
@@ -500,10 +537,8 @@ class LocalizationMap:
         f = Features(K.slice("keypoints", s, e), K.slice("scales", s, e), K.slice("orientations", s, e),
                      np.asarray(K.arrays["descriptors"][s:e], np.float32), K.slice("scores", s, e),
                      tuple(int(v) for v in K.image_sizes[i]), kind)
-        extras = {}
-        for k, (values, scale) in K.extras.items():
-            extras[k] = (np.asarray(values[s:e], np.float32) if scale is None
-                         else dequantize_rows(values[s:e], scale[s:e]))
+        extras = _LazyExtras({k: (values[s:e], None if scale is None else scale[s:e])
+                              for k, (values, scale) in K.extras.items()})
         db = DbImage(name=name, features=f, point3D_ids=np.asarray(K.arrays["point3D_ids"][s:e], np.int64),
                      camera=self.cameras.get(name), extras=extras)
         self._db_cache[key] = db
