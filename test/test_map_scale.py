@@ -345,3 +345,28 @@ def test_resume_with_other_xfeat_pairs_keeps_the_sfm_model(tmp_path):
     _open_work(ctx(xfeat_pairs_per_image=5, min_registered_fraction=0.5))
     assert [(work / d / "done").exists() for d in ("features", "matches", "sfm", "xfeat_matches")] == \
         [True, True, False, False]
+
+
+def test_chunked_quantisation_equals_the_whole_array_formula():
+    """The write stage quantises a whole map's context descriptors chunk by chunk: the same int8
+    rows and scales as the formula over the whole array (computed here independently), the
+    input left as it was, round trip within 1/254 of each row's largest magnitude."""
+    from egoreg_ros.map.format import dequantize_rows, quantize_rows
+    rng = np.random.default_rng(3)
+    x = rng.standard_normal((1000, 17)).astype(np.float32) * rng.uniform(0.01, 5, (1000, 1)).astype(np.float32)
+    x[7] = 0.0                                          # an all-zero row keeps scale 1
+    before = x.copy()
+    scale = np.abs(x).max(axis=1).astype(np.float16).astype(np.float32)
+    scale[scale == 0] = 1.0
+    want = np.clip(np.round(x * (127.0 / scale[:, None])), -127, 127).astype(np.int8)
+    for chunk in (1, 64, 333, 5000):
+        q, s = quantize_rows(x, chunk_rows=chunk)
+        np.testing.assert_array_equal(x, before)
+        assert q.dtype == np.int8 and s.dtype == np.float16
+        np.testing.assert_array_equal(q, want)
+        np.testing.assert_array_equal(s.astype(np.float32), scale)
+    back = dequantize_rows(q, s)
+    assert np.all(np.abs(back - x) <= np.abs(x).max(axis=1, keepdims=True) / 254 * 1.01 + 1e-7)
+    q16, s16 = quantize_rows(x.astype(np.float16), chunk_rows=100)   # the work folder's float16 extras
+    np.testing.assert_array_equal(s16, quantize_rows(x.astype(np.float16).astype(np.float32))[1])
+    assert quantize_rows(np.zeros((0, 17), np.float32))[0].shape == (0, 17)

@@ -159,15 +159,29 @@ def features_to_arrays(names: list[str], feats: list[Features], point3D_ids: lis
     }
 
 
-def quantize_rows(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+QUANTIZE_CHUNK_ROWS = 65536     # rows quantised at a time (the float32 temporaries stay ~35 MB each)
+
+
+def quantize_rows(x: np.ndarray, chunk_rows: int = QUANTIZE_CHUNK_ROWS) -> tuple[np.ndarray, np.ndarray]:
     """float rows -> (int8 rows, float16 scale per row) with x ~ q * scale / 127 (error at
-    most 1/254 of the row's largest magnitude)."""
-    x = np.asarray(x, np.float32)
-    scale = np.abs(x).max(axis=1) if len(x) else np.zeros(0, np.float32)
-    scale = scale.astype(np.float16).astype(np.float32)
-    scale[scale == 0] = 1.0
-    q = np.clip(np.round(x * (127.0 / scale[:, None])), -127, 127).astype(np.int8)
-    return q, scale.astype(np.float16)
+    most 1/254 of the row's largest magnitude).
+
+    Row by row independent, so done ``chunk_rows`` at a time: the map build's write stage
+    quantises the context descriptors of a whole map at once (3.2 M x 136 at 1,000 photos), where
+    the float32 copy and the temporaries of the whole array took +3.4 GB over the input."""
+    n = len(x)
+    q = np.empty(np.shape(x), np.int8)
+    scale = np.empty(n, np.float16)
+    for s in range(0, n, max(1, int(chunk_rows))):
+        c = np.array(x[s:s + chunk_rows], np.float32)      # a copy: worked on in place
+        sc = np.abs(c).max(axis=1).astype(np.float16).astype(np.float32)
+        sc[sc == 0] = 1.0
+        c *= 127.0 / sc[:, None]
+        np.round(c, out=c)
+        np.clip(c, -127, 127, out=c)
+        q[s:s + len(c)] = c
+        scale[s:s + len(c)] = sc
+    return q, scale
 
 
 def dequantize_rows(q: np.ndarray, scale: np.ndarray) -> np.ndarray:
