@@ -177,6 +177,10 @@
     # second independent registration confirms the first (false starts ~0 instead of the chance
     # test's rate).
     cold_start_confirm: true
+    # A registration held back (cold start, gated, stale) can be confirmed by a later one for this
+    # long (seconds); the last 4 such are kept, so one wrong registration in between does not stop
+    # two right ones confirming each other.
+    candidate_max_age_s: 3.0
     # After tracking was lost, a registration within reach of the last pose (max head speed) is
     # accepted alone during this long (seconds).
     lost_recovery_s: 2.0

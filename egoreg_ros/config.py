@@ -148,6 +148,10 @@ class LocalizerConfig:
     cold_start_confirm: bool = _f(True, "Cold start (and after tracking was lost for longer than "
                                   "lost_recovery_s): publish only once a second independent registration "
                                   "confirms the first (false starts ~0 instead of the chance test's rate).")
+    candidate_max_age_s: float = _f(3.0, "A registration held back (cold start, gated, stale) can be confirmed by a "
+                                    "later one for this long (seconds); the last 4 such are kept, so one wrong "
+                                    "registration in between does not stop two right ones confirming each other.",
+                                    range=(0.0, 3600.0))
     lost_recovery_s: float = _f(2.0, "After tracking was lost, a registration within reach of the last pose "
                                 "(max head speed) is accepted alone during this long (seconds).", range=(0.0, 3600.0))
     # --- ROS only

@@ -25,9 +25,12 @@ The gates (:mod:`egoreg_ros.pose.gating`):
   pose of its own frame: squared Mahalanobis distance of the positions on both covariances
   <= ``gate_mahalanobis`` (or closer than ``gate_min_position_m``), and within
   ``gate_max_position_m`` / ``gate_max_rotation_deg``. One that does not is held as a
-  *candidate*; a later, independent registration within reach of the candidate (max head
+  *candidate*; a later, independent registration within reach of a candidate (max head
   speed over their time difference) confirms it, and tracking jumps to the new one; one that
-  agrees with tracking instead drops the candidate. A replenishment is never a candidate
+  agrees with tracking instead drops the candidates. The last ``MAX_CANDIDATES`` (4)
+  registrations held back (here, at cold start, or stale) are kept for ``candidate_max_age_s``
+  (3 s), so one wrong registration in between (a look away, a dark frame) does not stop two
+  right ones from confirming each other. A replenishment is never a candidate
   (it depends on the tracked pose): it is applied only when it agrees.
 * **Motion.** While tracking, consecutive published poses never differ by more than
   ``max_head_speed_m_s`` / ``max_head_rate_deg_s`` over the frame interval (plus a small
@@ -46,7 +49,9 @@ The gates (:mod:`egoreg_ros.pose.gating`):
   publishing it alone would have given). After tracking was lost, a registration within reach
   of the last published pose during ``lost_recovery_s`` is accepted alone (recovery after a
   head turn); later, the cold-start rule applies again. A registration whose inliers cannot be
-  carried to the current frame (their tracks died) is ``stale``, and still confirms the next one.
+  carried to the current frame (their tracks died) is ``stale``, and still confirms the next one;
+  so does the last accepted registration when its tracking died before it published anything
+  (a cold start confirmed just as a head turn begins), within ``candidate_max_age_s``.
 
 Covariance: a tracked pose carries the tracking PnP's covariance (``(J^T J)^-1`` for unit
 noise, scaled by ``track_noise_px^2``) plus a random-walk drift term growing with the time
@@ -80,6 +85,7 @@ from .pose.gating import GateParams, WorldPose, agrees, within_reach
 log = logging.getLogger(__name__)
 
 SOURCES = ("registered", "tracked", "gated", "lost", "pruned")
+MAX_CANDIDATES = 4      # registrations kept for a later one to confirm (ContinuousLocalizer._add_candidate)
 ACCEPTED = ("accepted", "confirmed", "recovered", "cold_start")
 # "provisional": not published, but tracked until a second registration agrees with it
 
@@ -174,7 +180,9 @@ class ContinuousLocalizer:
         self.counts: Counter = Counter()   # per source, and per registration verdict ("reg_<verdict>")
         self._lock = threading.Lock()
         self._poses: OrderedDict = OrderedDict()    # seq -> WorldPose of the published poses (recent)
-        self._candidate: WorldPose | None = None
+        self._candidates: list = []    # recent registrations not (yet) accepted, oldest first (_add_candidate)
+        self._provisional_stamp: float | None = None   # the registration a provisional tracking started from
+        self._last_accepted: WorldPose | None = None   # the last registration accepted (seeded or not published)
         self._last_published: WorldPose | None = None
         self._last_tracked: WorldPose | None = None   # published, or tracked provisionally
         self._provisional = False      # tracking a cold-start registration that awaits confirmation
@@ -272,7 +280,9 @@ class ContinuousLocalizer:
         self.tracker.reset()
         with self._lock:
             self._poses.clear()
-            self._candidate = None
+            self._candidates = []
+            self._provisional_stamp = None
+            self._last_accepted = None
             self._last_published = None
             self._last_tracked = None
             self._provisional = False
@@ -325,15 +335,18 @@ class ContinuousLocalizer:
             with self._lock:
                 if seeded:
                     self._provisional = jr.verdict == "provisional"
+                    self._provisional_stamp = reg.stamp if self._provisional else None
                 elif jr.accepted:
                     # not carried to the current frame (its tracks died, e.g. in a head turn): it
                     # still confirms the next registration that lies within reach of it
                     jr.verdict, jr.reason = "stale", "its inliers could not be tracked to the current frame"
-                    self._candidate = reg
+                    self._add_candidate(reg)
         if jr.accepted:
             with self._lock:
-                self._candidate = None
+                self._last_accepted = reg
+                self._candidates = []
                 self._provisional = False
+                self._provisional_stamp = None
                 self._last_registration_stamp = max(self._last_registration_stamp or -math.inf, job.stamp)
                 if jr.kind == "register":
                     self._last_db_names = list(res.retrieved)
@@ -360,13 +373,15 @@ class ContinuousLocalizer:
                 return "confirmed", "agrees with the tracked pose of the registration it confirms"
             if ok:
                 return "accepted", ""
-            if self._provisional:     # the provisional seed and this one disagree: track this one instead
-                self._candidate = reg
+            if self._provisional:     # the provisional seed and this one disagree
+                if self._confirming(reg, exclude_stamp=self._provisional_stamp) is not None:
+                    # ... but an earlier registration agrees with this one (the seed was the odd one out)
+                    return "confirmed", f"agrees with an earlier registration, not with the unconfirmed one tracked ({why})"
+                self._add_candidate(reg)  # track this one instead
                 return "provisional", f"held back: disagrees with the unconfirmed registration ({why})"
-            cand = self._candidate
-            if cand is not None and cand.stamp != reg.stamp and self._confirms(cand, reg):
+            if self._confirming(reg) is not None:
                 return "confirmed", f"two registrations agree against tracking ({why}): tracking jumps to them"
-            self._candidate = reg
+            self._add_candidate(reg)
             return "gated", f"held back: {why}"
         # lost, or no pose yet
         if not cfg.cold_start_confirm:
@@ -375,13 +390,37 @@ class ContinuousLocalizer:
         if last is not None and self._last_lost_stamp is not None \
                 and reg.stamp - self._last_lost_stamp <= cfg.lost_recovery_s and self._confirms(last, reg):
             return "recovered", ""
-        cand = self._candidate
-        if cand is not None and cand.stamp != reg.stamp and self._confirms(cand, reg):
+        if self._confirming(reg) is not None:
             return "confirmed", ""
+        acc = self._last_accepted
+        if acc is not None and acc.stamp != reg.stamp and abs(reg.stamp - acc.stamp) <= cfg.candidate_max_age_s \
+                and self._confirms(acc, reg):
+            # an accepted registration whose tracking died before it published anything (a head turn
+            # right after a cold start's confirmation) still vouches for the next one within reach
+            return "confirmed", "agrees with the last accepted registration"
         # tracked from now on, published once a second registration agrees with the tracked pose
-        self._candidate = reg
+        self._add_candidate(reg)
         return "provisional", "held back until a second registration confirms it (cold start)" if last is None \
             else "held back until a second registration confirms it (tracking was lost)"
+
+    def _add_candidate(self, reg: WorldPose) -> None:
+        """Keep ``reg`` as evidence a later registration can confirm: the last
+        ``MAX_CANDIDATES`` registrations not accepted, none older than ``candidate_max_age_s``
+        (a registration confirms another only within reach at the maximum head speed, a reach
+        that grows with their time difference)."""
+        age = self.config.candidate_max_age_s
+        self._candidates = [c for c in self._candidates + [reg] if abs(reg.stamp - c.stamp) <= age][-MAX_CANDIDATES:]
+
+    def _confirming(self, reg: WorldPose, exclude_stamp: float | None = None) -> WorldPose | None:
+        """The newest kept candidate (of another frame, at most ``candidate_max_age_s`` older)
+        that ``reg`` confirms, or None. Several are kept so that one wrong registration in between
+        (a look away, a dark frame) does not stop two right ones from confirming each other."""
+        age = self.config.candidate_max_age_s
+        for c in reversed(self._candidates):
+            if c.stamp != reg.stamp and c.stamp != exclude_stamp and abs(reg.stamp - c.stamp) <= age \
+                    and self._confirms(c, reg):
+                return c
+        return None
 
     def _confirms(self, a: WorldPose, b: WorldPose) -> bool:
         """Two poses of independent origin agree: within reach of each other at the maximum head

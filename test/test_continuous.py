@@ -160,6 +160,61 @@ def test_cold_start_waits_for_a_confirming_registration(localizer, walk):
     assert out.source == "registered" and _err(out, gt) < 0.15
 
 
+
+def _forged_elsewhere(cl, job, gt, photos, frame_name):
+    """A real registration of ``job``'s frame moved to the pose of the map photo farthest from it."""
+    elsewhere = max(photos.values(), key=lambda c: np.linalg.norm(c.center - gt[frame_name].center))
+    assert np.linalg.norm(elsewhere.center - gt[frame_name].center) > 3.0
+    jr = cl.register(job)
+    assert jr.result.success
+    jr.result.qvec, jr.result.tvec = elsewhere.qvec.copy(), elsewhere.tvec.copy()
+    return jr
+
+
+def test_a_wrong_registration_between_two_right_ones_does_not_stop_the_cold_start(localizer, walk, synthetic_scene):
+    """Cold start: right A (provisional), a wrong one of another place (held back; A's tracking is
+    replaced by it, and dies), right B: B disagrees with the wrong one it would have had to
+    confirm, but agrees with A, which is still kept (candidate_max_age_s): confirmed, published
+    at once (with a single candidate, B had been held back until a fourth registration)."""
+    _, gt, frames = walk
+    photos = read_cameras_csv(synthetic_scene / "cameras.csv")
+    cl = ContinuousLocalizer(localizer, LocalizerConfig(map_path=localizer.config.map_path, method="sift"))
+    outs = [cl.on_frame(fr.image, fr.stamp, gt[fr.name], name=fr.name) for fr in frames[:3]]
+    a = cl.apply(cl.register(outs[0].job))
+    assert a.verdict == "provisional"
+    wrong = cl.apply(_forged_elsewhere(cl, outs[1].job, gt, photos, frames[1].name))
+    assert wrong.verdict == "provisional", (wrong.verdict, wrong.reason)
+    out = cl.on_frame(frames[3].image, frames[3].stamp, gt[frames[3].name], name=frames[3].name)
+    assert not out.has_pose
+    b = cl.apply(cl.register(outs[2].job))
+    assert b.verdict == "confirmed", (b.verdict, b.reason)
+    out = cl.on_frame(frames[4].image, frames[4].stamp, gt[frames[4].name], name=frames[4].name)
+    assert out.source == "registered" and _err(out, gt) < 0.15
+
+
+def test_a_confirmed_registration_whose_tracking_died_before_publishing_still_confirms_the_next(localizer, walk):
+    """A cold start confirmed just before a head turn: tracking dies (a blank frame) before any pose
+    was published. The next registration within reach is confirmed by the accepted one and
+    published at once, instead of starting the cold start over."""
+    _, gt, frames = walk
+    cl = ContinuousLocalizer(localizer, LocalizerConfig(map_path=localizer.config.map_path, method="sift"))
+    outs = [cl.on_frame(fr.image, fr.stamp, gt[fr.name], name=fr.name) for fr in frames[:4]]
+    assert cl.apply(cl.register(outs[0].job)).verdict == "provisional"
+    assert cl.apply(cl.register(outs[3].job)).verdict == "confirmed"
+    lost = cl.on_frame(np.zeros_like(frames[4].image), frames[4].stamp, gt[frames[4].name], name=frames[4].name)
+    assert not lost.has_pose and not cl.tracker.tracking and cl.counts["tracked"] + cl.counts["registered"] == 0
+    k = 5
+    while True:                                   # the next frame the front end keeps
+        after = cl.on_frame(frames[k].image, frames[k].stamp, gt[frames[k].name], name=frames[k].name)
+        assert not after.has_pose
+        k += 1
+        if after.job is not None:
+            break
+    jr = cl.apply(cl.register(after.job))
+    assert jr.verdict == "confirmed" and "last accepted" in jr.reason, (jr.verdict, jr.reason)
+    out = cl.on_frame(frames[k].image, frames[k].stamp, gt[frames[k].name], name=frames[k].name)
+    assert out.source == "registered" and _err(out, gt) < 0.15
+
 def test_tracking_lost_on_a_blank_frame_then_recovered_by_the_next_registration(localizer, walk):
     _, gt, frames = walk
     cl = ContinuousLocalizer(localizer, LocalizerConfig(map_path=localizer.config.map_path, method="sift"))
