@@ -393,10 +393,13 @@ class ContinuousLocalizer:
         if self._confirming(reg) is not None:
             return "confirmed", ""
         acc = self._last_accepted
-        if acc is not None and acc.stamp != reg.stamp and abs(reg.stamp - acc.stamp) <= cfg.candidate_max_age_s \
-                and self._confirms(acc, reg):
+        if acc is not None and not self.tracker.tracking and acc.stamp != reg.stamp \
+                and (last is None or last.stamp < acc.stamp) \
+                and abs(reg.stamp - acc.stamp) <= cfg.candidate_max_age_s and self._confirms(acc, reg):
             # an accepted registration whose tracking died before it published anything (a head turn
-            # right after a cold start's confirmation) still vouches for the next one within reach
+            # right after a cold start's confirmation) still vouches for the next one within reach;
+            # one that did publish is the recovery rule's (lost_recovery_s, from the last published
+            # pose), and none vouches while tracking is healthy
             return "confirmed", "agrees with the last accepted registration"
         # tracked from now on, published once a second registration agrees with the tracked pose
         self._add_candidate(reg)

@@ -215,6 +215,34 @@ def test_a_confirmed_registration_whose_tracking_died_before_publishing_still_co
     out = cl.on_frame(frames[k].image, frames[k].stamp, gt[frames[k].name], name=frames[k].name)
     assert out.source == "registered" and _err(out, gt) < 0.15
 
+
+def test_a_registration_of_an_untracked_frame_is_not_vouched_for_while_tracking_is_healthy(localizer, walk):
+    """While tracking publishes, a registration of a frame that has no tracked pose (here a real
+    one forged 1.2 m aside, of a frame the localizer has no pose for) is within reach of the last
+    accepted registration, but only a registration whose tracking died before publishing vouches
+    like that: it is held back, and no published pose jumps to it (seen on a 4 s walk with
+    CPU-time latency: a look-away registration 1.8 m off published before this rule)."""
+    from egoreg_ros.continuous import ACCEPTED
+    from egoreg_ros.geometry import quat_to_rotmat
+    _, gt, frames = walk
+    cl = ContinuousLocalizer(localizer, LocalizerConfig(map_path=localizer.config.map_path, method="sift"))
+    outs = _run_until_tracking(cl, frames, gt, 12)
+    assert outs[-1].has_pose and cl.tracker.tracking
+    job = next(o.job for o in reversed(outs) if o.job is not None)
+    jr = cl.register(job)
+    assert jr.result.success
+    R = quat_to_rotmat(jr.result.qvec)
+    jr.result.tvec = jr.result.tvec - R @ np.array([1.2, 0.0, 0.0])       # camera centre 1.2 m along x
+    with cl._lock:
+        cl._poses.pop(job.seq, None)         # as if its frame had no tracked pose (tracking resumed after it)
+    judged = cl.apply(jr)
+    assert judged.verdict not in ACCEPTED, (judged.verdict, judged.reason)
+    for fr in frames[12:16]:
+        out = cl.on_frame(fr.image, fr.stamp, gt[fr.name], name=fr.name)
+        if out.has_pose:
+            assert _err(out, gt) < 0.5, (out.source, _err(out, gt))
+
+
 def test_tracking_lost_on_a_blank_frame_then_recovered_by_the_next_registration(localizer, walk):
     _, gt, frames = walk
     cl = ContinuousLocalizer(localizer, LocalizerConfig(map_path=localizer.config.map_path, method="sift"))
