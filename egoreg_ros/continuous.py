@@ -27,7 +27,8 @@ The gates (:mod:`egoreg_ros.pose.gating`):
   ``gate_max_position_m`` / ``gate_max_rotation_deg``. One that does not is held as a
   *candidate*; a later, independent registration within reach of a candidate (max head
   speed over their time difference) confirms it, and tracking jumps to the new one; one that
-  agrees with tracking instead drops the candidates. The last ``MAX_CANDIDATES`` (4)
+  agrees with tracking instead drops the candidates. A registration whose own position sigma
+  exceeds ``gate_max_position_m`` is rejected outright (it could be checked against nothing). The last ``MAX_CANDIDATES`` (4)
   registrations held back (here, at cold start, or stale) are kept for ``candidate_max_age_s``
   (3 s), so one wrong registration in between (a look away, a dark frame) does not stop two
   right ones from confirming each other. A replenishment is never a candidate
@@ -80,7 +81,7 @@ from .geometry import CameraPose, quat_to_rotmat, rotmat_to_quat
 from .frontend.front_end import FrontEnd
 from .frontend.tracker import Correspondences, PoseTracker, TrackerParams, motion_only_pnp
 from .pose.covariance import published_pose_covariance
-from .pose.gating import GateParams, WorldPose, agrees, within_reach
+from .pose.gating import GateParams, WorldPose, agrees, position_sigma_m, within_reach
 
 log = logging.getLogger(__name__)
 
@@ -361,6 +362,12 @@ class ContinuousLocalizer:
         cfg, gate = self.config, self.gate
         if not cfg.track:
             return "accepted", ""
+        sigma = position_sigma_m(reg)
+        if sigma > gate.max_position_m:
+            # as uncertain as the gate is wide: it could neither be checked against tracking nor
+            # confirm or be confirmed (a 34-inlier registration of a frame looking away, 1.0 m off
+            # with sigma 1.46 m, was confirmed and published poses 1.7-1.8 m off)
+            return "rejected", f"too uncertain to use (position sigma {sigma:.2f} m > gate_max_position_m)"
         tracked = self._poses.get(seq) if self.tracker.tracking else None
         if kind == "replenish":
             if tracked is None:

@@ -243,6 +243,43 @@ def test_a_registration_of_an_untracked_frame_is_not_vouched_for_while_tracking_
             assert _err(out, gt) < 0.5, (out.source, _err(out, gt))
 
 
+
+def test_a_registration_too_uncertain_to_be_gated_is_rejected(localizer, walk):
+    """After the cold start's confirmed registration lost its tracking, a registration whose
+    position sigma exceeds gate_max_position_m (its covariance inflated here; a 34-inlier
+    registration of a frame looking away had sigma 1.46 m and was 1.0 m off) would lie within
+    its metres-wide reach of anything and could not be checked against tracking either: it is
+    rejected, and nothing is published from it."""
+    _, gt, frames = walk
+    cl = ContinuousLocalizer(localizer, LocalizerConfig(map_path=localizer.config.map_path, method="sift"))
+    outs = [cl.on_frame(fr.image, fr.stamp, gt[fr.name], name=fr.name) for fr in frames[:4]]
+    assert cl.apply(cl.register(outs[0].job)).verdict == "provisional"
+    assert cl.apply(cl.register(outs[3].job)).verdict == "confirmed"
+    cl.on_frame(np.zeros_like(frames[4].image), frames[4].stamp, gt[frames[4].name], name=frames[4].name)
+    assert not cl.tracker.tracking
+    k = 5
+    while True:
+        after = cl.on_frame(frames[k].image, frames[k].stamp, gt[frames[k].name], name=frames[k].name)
+        k += 1
+        if after.job is not None:
+            break
+    jr = cl.register(after.job)
+    assert jr.result.success
+    exact = cl.apply(JobResult(jr.job, jr.kind, jr.result))       # as it is: confirmed
+    assert exact.verdict == "confirmed", (exact.verdict, exact.reason)
+    cl = ContinuousLocalizer(localizer, LocalizerConfig(map_path=localizer.config.map_path, method="sift"))
+    outs = [cl.on_frame(fr.image, fr.stamp, gt[fr.name], name=fr.name) for fr in frames[:4]]
+    assert cl.apply(cl.register(outs[0].job)).verdict == "provisional"
+    assert cl.apply(cl.register(outs[3].job)).verdict == "confirmed"
+    cl.on_frame(np.zeros_like(frames[4].image), frames[4].stamp, gt[frames[4].name], name=frames[4].name)
+    for fr in frames[5:k]:
+        cl.on_frame(fr.image, fr.stamp, gt[fr.name], name=fr.name)
+    jr.result.covariance = jr.result.covariance * 1e6          # position sigma of metres
+    judged = cl.apply(jr)
+    assert judged.verdict == "rejected" and "too uncertain" in judged.reason, (judged.verdict, judged.reason)
+    out = cl.on_frame(frames[k].image, frames[k].stamp, gt[frames[k].name], name=frames[k].name)
+    assert not out.has_pose
+
 def test_tracking_lost_on_a_blank_frame_then_recovered_by_the_next_registration(localizer, walk):
     _, gt, frames = walk
     cl = ContinuousLocalizer(localizer, LocalizerConfig(map_path=localizer.config.map_path, method="sift"))

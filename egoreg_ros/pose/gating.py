@@ -74,6 +74,14 @@ def agrees(registration: WorldPose, tracked: WorldPose, p: GateParams) -> tuple[
     return True, ""
 
 
+def position_sigma_m(pose: WorldPose) -> float:
+    """Standard deviation of the position along its least certain axis (metres; inf if unknown)."""
+    S = np.asarray(pose.cov_position, float)
+    if not np.all(np.isfinite(S)):
+        return float("inf")
+    return float(np.sqrt(max(np.linalg.eigvalsh(0.5 * (S + S.T)).max(), 0.0)))
+
+
 def within_reach(a: WorldPose, b: WorldPose, p: GateParams, slack_m: float | None = None,
                  slack_deg: float | None = None, reference_only: bool = False) -> tuple[bool, str]:
     """(compatible, why not) for two poses of the same head ``|b.stamp - a.stamp|`` apart: the
