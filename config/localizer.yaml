@@ -164,7 +164,8 @@
     gate_mahalanobis: 16.27
     # Gate: differences below this (m) pass whatever the covariances.
     gate_min_position_m: 0.25
-    # Gate: a registration more than this (m) from the tracked pose is held back.
+    # Gate: a registration more than this (m) from the tracked pose is held back; one whose own
+    # position sigma exceeds it is rejected.
     gate_max_position_m: 1.0
     # Gate: a registration more than this (deg) from the tracked pose is held back.
     gate_max_rotation_deg: 10.0

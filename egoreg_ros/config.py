@@ -139,7 +139,8 @@ class LocalizerConfig:
                                  "more than this squared Mahalanobis distance (both covariances; chi^2 3 dof "
                                  "99.9 %) is held back until a second registration confirms it.", range=(0.01, 1e6))
     gate_min_position_m: float = _f(0.25, "Gate: differences below this (m) pass whatever the covariances.", range=(0.0, 1000.0))
-    gate_max_position_m: float = _f(1.0, "Gate: a registration more than this (m) from the tracked pose is held back.", range=(0.001, 10000.0))
+    gate_max_position_m: float = _f(1.0, "Gate: a registration more than this (m) from the tracked pose is held back; "
+                                    "one whose own position sigma exceeds it is rejected.", range=(0.001, 10000.0))
     gate_max_rotation_deg: float = _f(10.0, "Gate: a registration more than this (deg) from the tracked pose is "
                                       "held back.", range=(0.01, 180.0))
     max_head_speed_m_s: float = _f(3.0, "Fastest plausible camera motion (m/s): consecutive published poses, and "
