@@ -124,6 +124,30 @@ def _run_until_tracking(cl, frames, gt, n):
     return outs
 
 
+
+def _to_next_kept_frame(cl, frames, gt, k, without_pose=False):
+    """Push frames from ``k`` until the front end keeps one (it has a Job); returns (its
+    FramePose, the index after it). ``without_pose``: every frame on the way has no pose."""
+    while True:
+        after = cl.on_frame(frames[k].image, frames[k].stamp, gt[frames[k].name], name=frames[k].name)
+        if without_pose:
+            assert not after.has_pose             # nothing to track from
+        k += 1
+        if after.job is not None:
+            return after, k
+
+
+def _confirmed_then_lost(localizer, frames, gt):
+    """A cold start confirmed (frames 0 and 3 registered), then tracking lost on a blank frame 4
+    before any pose was published; returns the localizer and the next kept frame (FramePose, index after)."""
+    cl = ContinuousLocalizer(localizer, LocalizerConfig(map_path=localizer.config.map_path, method="sift"))
+    outs = [cl.on_frame(fr.image, fr.stamp, gt[fr.name], name=fr.name) for fr in frames[:4]]
+    assert cl.apply(cl.register(outs[0].job)).verdict == "provisional"
+    assert cl.apply(cl.register(outs[3].job)).verdict == "confirmed"
+    lost = cl.on_frame(np.zeros_like(frames[4].image), frames[4].stamp, gt[frames[4].name], name=frames[4].name)
+    assert not lost.has_pose and not cl.tracker.tracking and cl.counts["tracked"] + cl.counts["registered"] == 0
+    return (cl,) + _to_next_kept_frame(cl, frames, gt, 5, without_pose=True)
+
 def test_a_forged_registration_of_another_place_is_gated_and_never_published(localizer, walk, synthetic_scene):
     _, gt, frames = walk
     cl = ContinuousLocalizer(localizer, LocalizerConfig(map_path=localizer.config.map_path, method="sift"))
@@ -197,19 +221,7 @@ def test_a_confirmed_registration_whose_tracking_died_before_publishing_still_co
     was published. The next registration within reach is confirmed by the accepted one and
     published at once, instead of starting the cold start over."""
     _, gt, frames = walk
-    cl = ContinuousLocalizer(localizer, LocalizerConfig(map_path=localizer.config.map_path, method="sift"))
-    outs = [cl.on_frame(fr.image, fr.stamp, gt[fr.name], name=fr.name) for fr in frames[:4]]
-    assert cl.apply(cl.register(outs[0].job)).verdict == "provisional"
-    assert cl.apply(cl.register(outs[3].job)).verdict == "confirmed"
-    lost = cl.on_frame(np.zeros_like(frames[4].image), frames[4].stamp, gt[frames[4].name], name=frames[4].name)
-    assert not lost.has_pose and not cl.tracker.tracking and cl.counts["tracked"] + cl.counts["registered"] == 0
-    k = 5
-    while True:                                   # the next frame the front end keeps
-        after = cl.on_frame(frames[k].image, frames[k].stamp, gt[frames[k].name], name=frames[k].name)
-        assert not after.has_pose
-        k += 1
-        if after.job is not None:
-            break
+    cl, after, k = _confirmed_then_lost(localizer, frames, gt)
     jr = cl.apply(cl.register(after.job))
     assert jr.verdict == "confirmed" and "last accepted" in jr.reason, (jr.verdict, jr.reason)
     out = cl.on_frame(frames[k].image, frames[k].stamp, gt[frames[k].name], name=frames[k].name)
@@ -251,34 +263,19 @@ def test_a_registration_too_uncertain_to_be_gated_is_rejected(localizer, walk):
     its metres-wide reach of anything and could not be checked against tracking either: it is
     rejected, and nothing is published from it."""
     _, gt, frames = walk
-    cl = ContinuousLocalizer(localizer, LocalizerConfig(map_path=localizer.config.map_path, method="sift"))
-    outs = [cl.on_frame(fr.image, fr.stamp, gt[fr.name], name=fr.name) for fr in frames[:4]]
-    assert cl.apply(cl.register(outs[0].job)).verdict == "provisional"
-    assert cl.apply(cl.register(outs[3].job)).verdict == "confirmed"
-    cl.on_frame(np.zeros_like(frames[4].image), frames[4].stamp, gt[frames[4].name], name=frames[4].name)
-    assert not cl.tracker.tracking
-    k = 5
-    while True:
-        after = cl.on_frame(frames[k].image, frames[k].stamp, gt[frames[k].name], name=frames[k].name)
-        k += 1
-        if after.job is not None:
-            break
+    cl, after, k = _confirmed_then_lost(localizer, frames, gt)
     jr = cl.register(after.job)
     assert jr.result.success
     exact = cl.apply(JobResult(jr.job, jr.kind, jr.result))       # as it is: confirmed
     assert exact.verdict == "confirmed", (exact.verdict, exact.reason)
-    cl = ContinuousLocalizer(localizer, LocalizerConfig(map_path=localizer.config.map_path, method="sift"))
-    outs = [cl.on_frame(fr.image, fr.stamp, gt[fr.name], name=fr.name) for fr in frames[:4]]
-    assert cl.apply(cl.register(outs[0].job)).verdict == "provisional"
-    assert cl.apply(cl.register(outs[3].job)).verdict == "confirmed"
-    cl.on_frame(np.zeros_like(frames[4].image), frames[4].stamp, gt[frames[4].name], name=frames[4].name)
-    for fr in frames[5:k]:
-        cl.on_frame(fr.image, fr.stamp, gt[fr.name], name=fr.name)
+    cl, again, k2 = _confirmed_then_lost(localizer, frames, gt)   # the same state again
+    assert (again.seq, k2) == (after.seq, k)
     jr.result.covariance = jr.result.covariance * 1e6          # position sigma of metres
     judged = cl.apply(jr)
     assert judged.verdict == "rejected" and "too uncertain" in judged.reason, (judged.verdict, judged.reason)
     out = cl.on_frame(frames[k].image, frames[k].stamp, gt[frames[k].name], name=frames[k].name)
     assert not out.has_pose
+
 
 def test_tracking_lost_on_a_blank_frame_then_recovered_by_the_next_registration(localizer, walk):
     _, gt, frames = walk
@@ -288,13 +285,7 @@ def test_tracking_lost_on_a_blank_frame_then_recovered_by_the_next_registration(
     blank = np.zeros_like(frames[12].image)
     lost = cl.on_frame(blank, frames[12].stamp, gt[frames[12].name], name=frames[12].name)
     assert not lost.has_pose and not cl.tracker.tracking
-    k = 13
-    while True:                                   # the next frame the front end keeps
-        after = cl.on_frame(frames[k].image, frames[k].stamp, gt[frames[k].name], name=frames[k].name)
-        assert not after.has_pose                 # nothing to track from
-        k += 1
-        if after.job is not None:
-            break
+    after, k = _to_next_kept_frame(cl, frames, gt, 13, without_pose=True)
     assert frames[k].stamp - frames[12].stamp < 1.0
     jr = cl.apply(cl.register(after.job))
     assert jr.verdict == "recovered", (jr.verdict, jr.reason)
@@ -333,12 +324,7 @@ def test_a_registration_carried_to_a_pose_out_of_its_reach_is_gated(localizer, w
     assert outs[-1].has_pose
     cl.on_frame(np.zeros_like(frames[12].image), frames[12].stamp, gt[frames[12].name], name=frames[12].name)
     assert not cl.tracker.tracking
-    k = 13
-    while True:
-        after = cl.on_frame(frames[k].image, frames[k].stamp, gt[frames[k].name], name=frames[k].name)
-        k += 1
-        if after.job is not None:
-            break
+    after, k = _to_next_kept_frame(cl, frames, gt, 13)
     carry = cl.tracker.carry_forward
 
     def wrong_carry(corr, until_seq=None):
