@@ -28,10 +28,10 @@ The gates (:mod:`egoreg_ros.pose.gating`):
   *candidate*; a later, independent registration within reach of a candidate (max head
   speed over their time difference) confirms it, and tracking jumps to the new one; one that
   agrees with tracking instead drops the candidates. A registration whose own position sigma
-  exceeds ``gate_max_position_m`` is rejected outright (it could be checked against nothing). The last ``MAX_CANDIDATES`` (4)
-  registrations held back (here, at cold start, or stale) are kept for ``candidate_max_age_s``
-  (3 s), so one wrong registration in between (a look away, a dark frame) does not stop two
-  right ones from confirming each other. A replenishment is never a candidate
+  exceeds ``gate_max_position_m`` is rejected outright (it could be checked against nothing).
+  The last ``MAX_CANDIDATES`` (4) registrations held back (here, at cold start, or stale) are
+  kept for ``candidate_max_age_s`` (3 s), so one wrong registration in between (a look away, a
+  dark frame) does not stop two right ones from confirming each other. A replenishment is never a candidate
   (it depends on the tracked pose): it is applied only when it agrees.
 * **Motion.** While tracking, consecutive published poses never differ by more than
   ``max_head_speed_m_s`` / ``max_head_rate_deg_s`` over the frame interval (plus a small

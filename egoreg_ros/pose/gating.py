@@ -74,12 +74,17 @@ def agrees(registration: WorldPose, tracked: WorldPose, p: GateParams) -> tuple[
     return True, ""
 
 
-def position_sigma_m(pose: WorldPose) -> float:
-    """Standard deviation of the position along its least certain axis (metres; inf if unknown)."""
-    S = np.asarray(pose.cov_position, float)
+def _largest_sigma(S: np.ndarray) -> float:
+    """Standard deviation along the least certain axis of a 3x3 covariance (inf if not finite)."""
+    S = np.asarray(S, float)
     if not np.all(np.isfinite(S)):
         return float("inf")
     return float(np.sqrt(max(np.linalg.eigvalsh(0.5 * (S + S.T)).max(), 0.0)))
+
+
+def position_sigma_m(pose: WorldPose) -> float:
+    """Standard deviation of the position along its least certain axis (metres; inf if unknown)."""
+    return _largest_sigma(pose.cov_position)
 
 
 def within_reach(a: WorldPose, b: WorldPose, p: GateParams, slack_m: float | None = None,
@@ -95,7 +100,8 @@ def within_reach(a: WorldPose, b: WorldPose, p: GateParams, slack_m: float | Non
     dt = abs(float(b.stamp) - float(a.stamp))
     d, ang = distance_m(a, b), angle_deg(a, b)
     S = np.asarray(a.cov_position, float) + (0.0 if reference_only else np.asarray(b.cov_position, float))
-    sigma = float(np.sqrt(max(np.linalg.eigvalsh(0.5 * (S + S.T)).max(), 0.0))) if np.all(np.isfinite(S)) else 0.0
+    sigma = _largest_sigma(S)
+    sigma = sigma if np.isfinite(sigma) else 0.0
     reach_m = p.max_speed_m_s * dt + (p.slack_m if slack_m is None else slack_m) + 3.0 * min(sigma, 1.0)
     reach_deg = p.max_rate_deg_s * dt + (p.slack_deg if slack_deg is None else slack_deg)
     if d > reach_m:
