@@ -73,6 +73,7 @@ import threading
 import time
 from collections import Counter, OrderedDict
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -117,6 +118,14 @@ class JobResult:
     @property
     def accepted(self) -> bool:
         return self.verdict in ACCEPTED
+
+
+class Seed(NamedTuple):
+    """What travels with a registration's inliers into the tracker (``PoseTracker.reseed``'s
+    origin), so that the frame they join at is judged by this registration's own record."""
+    kind: str                   # "register" or "replenish"
+    registration: WorldPose     # the registration's pose (the carried pose must lie within its reach)
+    provisional: bool           # awaiting its confirmation: tracked, not published
 
 
 @dataclass
@@ -190,8 +199,6 @@ class ContinuousLocalizer:
         self._last_lost_stamp: float | None = None
         self._last_registration_stamp: float | None = None
         self._last_db_names: list = []
-        self._pending_kind = ""        # kind of the seed handed to the tracker, until it is merged
-        self._pending_seed: WorldPose | None = None   # its registration's pose (the carry is checked against it)
         self._seq = 0
         self._last_stamp: float | None = None
 
@@ -211,21 +218,23 @@ class ContinuousLocalizer:
         out = FramePose(seq, float(stamp), name, "pruned" if not state.keep else "lost", camera=camera,
                         keep=state.keep, prune_reason=state.decision.reason)
         if cfg.track and state.tracking_gray is not None:
-            with self._lock:
-                kind, self._pending_kind = self._pending_kind, ""
-                seed, self._pending_seed = self._pending_seed, None
             tp = self.tracker.push(seq, state.tracking_gray, camera)
             if tp is not None:
                 cov = self._tracked_covariance(tp.covariance, stamp)
                 wp = world_pose(stamp, tp.qvec, tp.tvec, cov)
                 ok, why = True, ""
+                # the seed that joined at this frame comes with its own record (_seed), never a
+                # record read beside it: a registration the worker hands over while this thread
+                # is in push() cannot skip the carry check or the provisional hold
+                seed = tp.origin if tp.reseeded else None
                 with self._lock:
-                    last, provisional = self._last_tracked, self._provisional
-                if tp.reseeded and seed is not None:
+                    last = self._last_tracked
+                    provisional = seed.provisional if seed is not None else self._provisional
+                if seed is not None:
                     # the registration's inliers carried to this frame must still give a pose within
                     # reach of the registration itself (a carry through a head turn's blur can leave
                     # a few wrong tracks whose PnP lands metres away)
-                    ok, why = within_reach(seed, wp, self.gate, reference_only=True)
+                    ok, why = within_reach(seed.registration, wp, self.gate, reference_only=True)
                     why = f"registration carried to this frame: {why}" if not ok else ""
                 elif last is not None and not tp.reseeded:
                     ok, why = within_reach(last, wp, self.gate, reference_only=True)
@@ -235,7 +244,7 @@ class ContinuousLocalizer:
                     with self._lock:
                         self._remember(seq, wp, published=False)
                 elif ok:
-                    out.source = "registered" if (tp.reseeded and kind == "register") else "tracked"
+                    out.source = "registered" if (seed is not None and seed.kind == "register") else "tracked"
                     out.qvec, out.tvec, out.covariance = tp.qvec, tp.tvec, cov
                     out.covariance_unit = tp.covariance
                     out.residual_px = tp.residual_px
@@ -288,8 +297,6 @@ class ContinuousLocalizer:
             self._last_tracked = None
             self._provisional = False
             self._last_lost_stamp = None
-            self._pending_kind = ""
-            self._pending_seed = None
         self._last_stamp = None
 
     # ------------------------------------------------------------ worker thread
@@ -332,12 +339,9 @@ class ContinuousLocalizer:
         with self._lock:
             jr.verdict, jr.reason = self._judge(jr.kind, job.seq, reg)
         if (jr.accepted or jr.verdict == "provisional") and cfg.track:
-            seeded = self._seed(jr, reg, replace=jr.verdict != "accepted")
+            seeded = self._seed(jr, reg, replace=jr.verdict != "accepted", provisional=jr.verdict == "provisional")
             with self._lock:
-                if seeded:
-                    self._provisional = jr.verdict == "provisional"
-                    self._provisional_stamp = reg.stamp if self._provisional else None
-                elif jr.accepted:
+                if not seeded and jr.accepted:
                     # not carried to the current frame (its tracks died, e.g. in a head turn): it
                     # still confirms the next registration that lies within reach of it
                     jr.verdict, jr.reason = "stale", "its inliers could not be tracked to the current frame"
@@ -346,8 +350,6 @@ class ContinuousLocalizer:
             with self._lock:
                 self._last_accepted = reg
                 self._candidates = []
-                self._provisional = False
-                self._provisional_stamp = None
                 self._last_registration_stamp = max(self._last_registration_stamp or -math.inf, job.stamp)
                 if jr.kind == "register":
                     self._last_db_names = list(res.retrieved)
@@ -438,7 +440,10 @@ class ContinuousLocalizer:
         return within_reach(a, b, self.gate, slack_m=self.gate.max_position_m,
                             slack_deg=self.gate.max_rotation_deg)[0]
 
-    def _seed(self, jr: JobResult, reg: WorldPose, replace: bool) -> bool:
+    def _seed(self, jr: JobResult, reg: WorldPose, replace: bool, provisional: bool) -> bool:
+        """Carry ``jr``'s inliers to the newest frame and hand them to the tracker (False if
+        they do not survive the carry). The provisional state is set in the same step as the
+        hand-over, so that no frame is judged with the one and the other's seed."""
         res, job = jr.result, jr.job
         if res.inlier_points2d is None or res.inlier_point_ids is None:
             return False
@@ -465,8 +470,8 @@ class ContinuousLocalizer:
             q, t, mask = pnp
             carried = carried.subset(mask)
         with self._lock:
-            self._pending_kind = jr.kind
-            self._pending_seed = reg
-        self.tracker.reseed(carried, q, t, replace=replace)
+            self._provisional = provisional
+            self._provisional_stamp = reg.stamp if provisional else None
+            self.tracker.reseed(carried, q, t, replace=replace, origin=Seed(jr.kind, reg, provisional))
         return True
 

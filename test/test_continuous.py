@@ -339,6 +339,41 @@ def test_a_registration_carried_to_a_pose_out_of_its_reach_is_gated(localizer, w
     assert "registration carried" in out.reason and not cl.tracker.tracking
 
 
+def test_a_registration_handed_over_while_the_camera_thread_is_in_push_is_still_checked(localizer, walk):
+    """In the node, registrations are applied on the worker thread while the camera thread runs
+    ``on_frame``: here the worker's hand-over lands inside the camera thread's ``PoseTracker.push``
+    (emulated by applying it from there). The frame the seed joins at is still judged by that
+    seed's own record (the carry check), not by a record read before push: a wrong carry is
+    gated, not published as a tracked pose (a version that kept the record beside the tracker
+    skipped the check in this interleaving)."""
+    from egoreg_ros.frontend.tracker import Correspondences
+    _, gt, frames = walk
+    cl = ContinuousLocalizer(localizer, LocalizerConfig(map_path=localizer.config.map_path, method="sift"))
+    outs = _run_until_tracking(cl, frames, gt, 12)
+    assert outs[-1].has_pose
+    cl.on_frame(np.zeros_like(frames[12].image), frames[12].stamp, gt[frames[12].name], name=frames[12].name)
+    after, k = _to_next_kept_frame(cl, frames, gt, 13)
+    jr = cl.register(after.job)
+    carry, push = cl.tracker.carry_forward, cl.tracker.push
+
+    def wrong_carry(corr, until_seq=None):
+        c = carry(corr, until_seq)
+        return None if c is None else Correspondences(c.seq, c.points2d, c.points3d + [3.0, 0.0, 0.0], c.point_ids)
+    verdicts = []
+
+    def push_with_the_worker_landing_first(seq, gray, camera):
+        if not verdicts:
+            cl.tracker.carry_forward = wrong_carry
+            verdicts.append(cl.apply(jr).verdict)
+            cl.tracker.carry_forward = carry
+        return push(seq, gray, camera)
+    cl.tracker.push = push_with_the_worker_landing_first
+    out = cl.on_frame(frames[k].image, frames[k].stamp, gt[frames[k].name], name=frames[k].name)
+    assert verdicts == ["recovered"], verdicts
+    assert not out.has_pose and out.source == "gated", (out.source, out.reason, _err(out, gt))
+    assert "registration carried" in out.reason and not cl.tracker.tracking
+
+
 def test_register_track_cli_writes_a_row_per_frame_with_its_source(synthetic_map, walk, tmp_path):
     from egoreg_ros.cli import main
     from egoreg_ros.io.poses import read_poses_csv

@@ -335,7 +335,8 @@ def test_a_reseed_keeps_the_inliers_that_fit_the_registration_best():
                      inlier_points2d=p2, inlier_point_ids=ids)
     jr = cl.apply(JobResult(Job(0, 0.0, np.zeros((480, 640), np.uint8), cam), "register", res))
     assert jr.verdict == "provisional", (jr.verdict, jr.reason)
-    seeded, q, t, _ = cl.tracker._pending
+    seeded, q, t, _, origin = cl.tracker._pending
+    assert origin.provisional and origin.kind == "register"
     assert len(seeded) == 100
     err_all = np.linalg.norm(p2 - uv, axis=1)
     err_kept = err_all[seeded.point_ids]

@@ -107,6 +107,7 @@ class TrackedPose:
     num_inliers: int         # of which PnP inliers (the set kept for the next frame)
     reseeded: bool           # a registration's correspondences joined at this frame
     residual_px: float = 0.0 # a-posteriori pixel noise of the inliers: sqrt(sum r^2 / (2N - 6))
+    origin: object = None    # when reseeded: what the caller handed to reseed() with them
 
 
 def pose_jacobian(R_cw: np.ndarray, t_cw: np.ndarray, points3d: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -270,11 +271,14 @@ class PoseTracker:
             if until_seq is not None:
                 return pts
 
-    def reseed(self, corr: Correspondences, qvec, tvec, replace: bool = False) -> None:
+    def reseed(self, corr: Correspondences, qvec, tvec, replace: bool = False, origin: object = None) -> None:
         """Hand over correspondences (already carried forward) with the pose of their frame;
-        they join the tracked set at the next :meth:`push` (``replace``: they replace it)."""
+        they join the tracked set at the next :meth:`push` (``replace``: they replace it), whose
+        pose returns ``origin`` (the caller's record of where they came from: it travels with
+        them, so a push on another thread cannot pair them with another seed's record)."""
         with self._lock:
-            self._pending = (corr, np.asarray(qvec, np.float64), np.asarray(tvec, np.float64), bool(replace))
+            self._pending = (corr, np.asarray(qvec, np.float64), np.asarray(tvec, np.float64), bool(replace),
+                             origin)
 
     # ------------------------------------------------------------ camera side
     def push(self, seq: int, gray: np.ndarray, camera: CameraPose) -> TrackedPose | None:
@@ -284,9 +288,9 @@ class PoseTracker:
             prev = self._history[-1] if self._history else None
             self._history.append((seq, gray))
             pending, self._pending = self._pending, None
-        reseeded = False
+        reseeded, origin = False, None
         if pending is not None and prev is not None:
-            corr, q, t, replace = pending
+            corr, q, t, replace, origin = pending
             if corr.seq != prev[0]:
                 corr = self.carry_forward(corr, until_seq=prev[0])
             if corr is not None and len(corr) >= self.params.min_points:
@@ -310,7 +314,8 @@ class PoseTracker:
         R = quat_to_rotmat(q)
         cov = pose_covariance(R, t, self.points.points3d, camera.K)
         sigma = residual_sigma_px(self.points.points2d, self.points.points3d, camera, q, t)
-        self.pose = TrackedPose(seq, q, t, cov, len(tracked), int(mask.sum()), reseeded, sigma)
+        self.pose = TrackedPose(seq, q, t, cov, len(tracked), int(mask.sum()), reseeded, sigma,
+                                origin if reseeded else None)
         return self.pose
 
     # ------------------------------------------------------------ internals
