@@ -67,11 +67,14 @@ def synthetic_scene(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def synthetic_map(synthetic_scene, tmp_path_factory) -> Path:
     """A SIFT map of the synthetic landmark's daytime photos (``egoreg map build`` with the
-    ground-truth intrinsics held fixed and aligned to the ground truth), built once."""
+    ground-truth intrinsics held fixed and aligned to the ground truth), built once. One SfM
+    thread, as the XFeat map's (``--sfm-threads 1``): the same map in every run of the suite,
+    whatever the machine's load (with more threads it varies, and so do the registrations of
+    marginal night frames that the tests see)."""
     from egoreg_ros.map.build import MapBuildOptions, build_map
     cams = synthetic_scene / "cameras.csv"
     return build_map(synthetic_scene / "images", tmp_path_factory.mktemp("synthmap") / "map", cameras_csv=cams,
-                     align_csv=cams, options=MapBuildOptions())
+                     align_csv=cams, options=MapBuildOptions(num_threads=1))
 
 
 @pytest.fixture(scope="session")
@@ -84,7 +87,7 @@ def synthetic_xfeat_map(synthetic_scene, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("xmap") / "m"
     assert main(["-q", "map", "build", "--images", str(synthetic_scene / "images"), "--cameras", str(cams),
                  "--align", str(cams), "--features", "sift,xfeat", "--xfeat-matcher", "xfeat",
-                 "--xfeat-max-size", "640", "--out", str(out)]) == 0
+                 "--xfeat-max-size", "640", "--sfm-threads", "1", "--out", str(out)]) == 0
     return out
 
 

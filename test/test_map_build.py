@@ -72,3 +72,19 @@ def test_xfeat_registers_the_night_sequence(xfeat_map, synthetic_scene):
     ev = evaluate(gt, rows, steady)
     within = sum(p < 2.0 for p, _ in ev.registered.values())
     assert within >= 0.6 * len(steady), ev.stats()
+
+
+def test_one_sfm_thread_builds_the_same_map_every_time(synthetic_scene, synthetic_xfeat_map, tmp_path):
+    """``--sfm-threads 1`` (the suite's fixtures use it): a second build of the same photos gives
+    the same map, 3D points and XFeat points included (with all threads the bundle adjustments'
+    results depend on the threads' timing: two builds on this machine, one of them beside a busy
+    core, differed, and a night registration of the synthetic walk was 0.1 m off on one map and
+    2.4 m on the other)."""
+    cams = synthetic_scene / "cameras.csv"
+    out = tmp_path / "again"
+    assert main(["-q", "map", "build", "--images", str(synthetic_scene / "images"), "--cameras", str(cams),
+                 "--align", str(cams), "--features", "sift,xfeat", "--xfeat-matcher", "xfeat",
+                 "--xfeat-max-size", "640", "--sfm-threads", "1", "--out", str(out)]) == 0
+    for rel in ("points3D.npz", "features/sift/point3D_ids.npy", "features/xfeat/point3D_ids.npy",
+                "reconstruction/frames.bin", "reconstruction/points3D.bin"):
+        assert (out / rel).read_bytes() == (synthetic_xfeat_map / rel).read_bytes(), rel

@@ -37,6 +37,10 @@ def register(sub) -> None:
     b.add_argument("--max-keypoints", type=int, default=4000, help="SIFT keypoints per image (default 4000)")
     b.add_argument("--overwrite", action="store_true", help="replace an existing map (only once the new one is complete)")
     b.add_argument("--seed", type=int, default=0, help="random seed (SfM, vocabulary)")
+    b.add_argument("--sfm-threads", type=int, default=-1, metavar="N",
+                   help="threads of the incremental SfM and its bundle adjustments (default -1: all of "
+                        "this machine's); 1 makes the map the same from build to build (with more threads "
+                        "the adjustments' results depend on the threads' timing), at the cost of speed")
     b.add_argument("--merge-max-rms", type=float, default=1.0, metavar="M",
                    help="with --align: merge every SfM model whose cameras fit the ground truth within M metres "
                         "(centre RMS, each model aligned on its own) into one map (default 1.0); 0: keep only "
@@ -77,7 +81,7 @@ def _build(args) -> int:
                            xfeat_pairs_per_image=args.xfeat_pairs_per_image,
                            resume=args.resume, work_dir=args.work_dir, keep_work=args.keep_work,
                            stop_after=args.stop_after, merge_models=args.merge_max_rms > 0,
-                           merge_max_rms_m=args.merge_max_rms)
+                           merge_max_rms_m=args.merge_max_rms, num_threads=args.sfm_threads)
     try:
         executor = executor_from_args(args)
     except ValueError as exc:

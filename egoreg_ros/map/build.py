@@ -713,7 +713,7 @@ def _xfeat_points(ctx: BuildContext, rec, names: list, feats: dict) -> dict:
     handles.clear()
     xfe = {n: feats[n]["xfeat"] for n in names}
     t0 = time.perf_counter()
-    tri = triangulate_features(rec, xfe, matches)
+    tri = triangulate_features(rec, xfe, matches, seed=ctx.opts.seed)
     total = sum(len(f) for f in xfe.values())
     log.info("reconstruct: %d of %d XFeat keypoints got a 3D point (%d points, triangulation %.1f s)",
              tri.num_observations, total, len(tri.xyz), time.perf_counter() - t0)

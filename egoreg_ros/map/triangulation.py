@@ -75,7 +75,7 @@ def epipolar_errors_px(reconstruction, image_id1: int, image_id2: int,
 def triangulate_features(reconstruction, features: dict[str, Features],
                          matches: dict[tuple[str, str], np.ndarray], *,
                          max_epipolar_error_px: float = 4.0, max_reproj_error_px: float = 4.0,
-                         min_tri_angle_deg: float = 1.5, min_track_length: int = 2,
+                         min_tri_angle_deg: float = 1.5, min_track_length: int = 2, seed: int = 0,
                          ) -> TriangulatedPoints:
     """Triangulate the keypoints of ``features`` into ``reconstruction``'s frame, poses fixed.
 
@@ -88,8 +88,14 @@ def triangulate_features(reconstruction, features: dict[str, Features],
                     2D-3D matching); 3 keeps only points seen in three or more images
     Images of ``features`` that the reconstruction does not hold, or holds without a pose,
     get all -1.
+    seed:           COLMAP's random generator is seeded with it first (the triangulator's
+                    RANSAC draws from it); with the pairs in sorted order this makes the points
+                    a function of the inputs: two builds of the same photos gave different XFeat
+                    points before (and a night registration 0.1 vs 2.4 m off)
     """
     import pycolmap
+
+    pycolmap.set_random_seed(int(seed))
 
     rec = pycolmap.Reconstruction(reconstruction)
     rec.delete_all_points2D_and_points3D()
@@ -113,7 +119,8 @@ def triangulate_features(reconstruction, features: dict[str, Features],
             a, b, m = b, a, m[:, ::-1]
         pair_matches.setdefault((a, b), []).append(m)
     verified = 0
-    for (a, b), ms in pair_matches.items():
+    for (a, b), ms in sorted(pair_matches.items()):   # sorted: the graph, and so the tracks, do
+        # not depend on the order the matches arrived in (the build's executor returns them unordered)
         m = np.unique(np.concatenate(ms), axis=0)
         fa, fb = features[a], features[b]
         if m.min() < 0 or m[:, 0].max() >= len(fa) or m[:, 1].max() >= len(fb):
