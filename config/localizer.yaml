@@ -149,6 +149,10 @@
     # Rotation drift of tracking (deg per sqrt(s) since the last registration) added to the
     # covariance.
     track_drift_deg: 1.0
+    # When tracking is lost (a fast head turn), recover it on the next kept frames from the last
+    # tracked frames (ORB matches, homography, KLT, PnP) instead of waiting for a registration;
+    # within lost_recovery_s of the last published pose.
+    track_relocalize: true
     # When fewer than this fraction of track_max_points are tracked, the next registration slot
     # replenishes the set from the map around the tracked pose (guided matching) instead of a full
     # registration (0: never).

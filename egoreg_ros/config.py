@@ -129,6 +129,10 @@ class LocalizerConfig:
                               "added to the covariance.", range=(0.0, 100.0))
     track_drift_deg: float = _f(1.0, "Rotation drift of tracking (deg per sqrt(s) since the last registration) "
                                 "added to the covariance.", range=(0.0, 180.0))
+    track_relocalize: bool = _f(True, "When tracking is lost (a fast head turn), recover it on the next kept "
+                                "frames from the last tracked frames (ORB matches, homography, KLT, PnP) "
+                                "instead of waiting for a registration; within lost_recovery_s of the last "
+                                "published pose.")
     replenish_below: float = _f(0.5, "When fewer than this fraction of track_max_points are tracked, the next "
                                 "registration slot replenishes the set from the map around the tracked pose "
                                 "(guided matching) instead of a full registration (0: never).", range=(0.0, 1.0))

@@ -49,7 +49,12 @@ The gates (:mod:`egoreg_ros.pose.gating`):
   reports the first published pose's error against the first registration's, i.e. what
   publishing it alone would have given). After tracking was lost, a registration within reach
   of the last published pose during ``lost_recovery_s`` is accepted alone (recovery after a
-  head turn); later, the cold-start rule applies again. A registration whose inliers cannot be
+  head turn); later, the cold-start rule applies again. Before that registration comes, the
+  camera thread tries to **relocalize** each kept frame from the last tracked frames
+  (``track_relocalize``, :mod:`egoreg_ros.frontend.relocalizer`: most head turns are out and
+  back), gated like a tracked pose against the last published one; a registration of a frame
+  lost then, arriving once tracking is back, is judged against the tracked pose nearest in time
+  (never a cold start over healthy tracking). A registration whose inliers cannot be
   carried to the current frame (their tracks died) is ``stale``, and still confirms the next one;
   so does the last accepted registration when its tracking died before it published anything
   (a cold start confirmed just as a head turn begins), within ``candidate_max_age_s``.
@@ -80,7 +85,9 @@ import numpy as np
 from .config import LocalizerConfig
 from .geometry import CameraPose, quat_to_rotmat, rotmat_to_quat
 from .frontend.front_end import FrontEnd
-from .frontend.tracker import Correspondences, PoseTracker, TrackerParams, motion_only_pnp
+from .frontend.relocalizer import KeyframeRelocalizer
+from .frontend.tracker import Correspondences, PoseTracker, TrackerParams, motion_only_pnp, pose_covariance, \
+    residual_sigma_px
 from .pose.covariance import published_pose_covariance
 from .pose.gating import GateParams, WorldPose, agrees, position_sigma_m, within_reach
 
@@ -121,10 +128,11 @@ class JobResult:
 
 
 class Seed(NamedTuple):
-    """What travels with a registration's inliers into the tracker (``PoseTracker.reseed``'s
-    origin), so that the frame they join at is judged by this registration's own record."""
-    kind: str                   # "register" or "replenish"
-    registration: WorldPose     # the registration's pose (the carried pose must lie within its reach)
+    """What travels with a seed's correspondences into the tracker (``PoseTracker.reseed``'s
+    origin), so that the frame they join at is judged by that seed's own record."""
+    kind: str                   # "register", "replenish" or "relocalize" (the camera thread's, _relocalize)
+    pose: WorldPose             # the registration's (or relocalization's) pose: the first tracked pose
+                                # from these correspondences must lie within its reach
     provisional: bool           # awaiting its confirmation: tracked, not published
 
 
@@ -186,8 +194,10 @@ class ContinuousLocalizer:
         cfg = self.config
         self.frontend = frontend if frontend is not None else FrontEnd(cfg, prepare_all=bool(cfg.track))
         self.tracker = PoseTracker(tracker_params(cfg))
+        # lost tracking recovered from the last tracked frames (track_relocalize), before a registration
+        self.relocalizer = KeyframeRelocalizer() if cfg.track_relocalize else None
         self.gate = gate_params(cfg)
-        self.counts: Counter = Counter()   # per source, and per registration verdict ("reg_<verdict>")
+        self.counts: Counter = Counter()   # per source, per registration verdict ("reg_<verdict>"), relocalized
         self._lock = threading.Lock()
         self._poses: OrderedDict = OrderedDict()    # seq -> WorldPose of the published poses (recent)
         self._candidates: list = []    # recent registrations not (yet) accepted, oldest first (_add_candidate)
@@ -234,7 +244,7 @@ class ContinuousLocalizer:
                     # the registration's inliers carried to this frame must still give a pose within
                     # reach of the registration itself (a carry through a head turn's blur can leave
                     # a few wrong tracks whose PnP lands metres away)
-                    ok, why = within_reach(seed.registration, wp, self.gate, reference_only=True)
+                    ok, why = within_reach(seed.pose, wp, self.gate, reference_only=True)
                     why = f"registration carried to this frame: {why}" if not ok else ""
                 elif last is not None and not tp.reseeded:
                     ok, why = within_reach(last, wp, self.gate, reference_only=True)
@@ -252,9 +262,13 @@ class ContinuousLocalizer:
                     out.tracked_points = tp.num_inliers
                     with self._lock:
                         self._remember(seq, wp)
+                    if self.relocalizer is not None and self.tracker.points is not None:
+                        self.relocalizer.observe(seq, stamp, state.tracking_gray, self.tracker.points, tp.qvec, tp.tvec)
                 else:
                     self.tracker.lose()
                     out.source, out.reason = "gated", f"tracked pose jumps: {why}; tracking lost"
+            if not out.has_pose and state.keep and not self.tracker.tracking:
+                self._relocalize(out, state.tracking_gray, camera)
         with self._lock:
             if out.has_pose:
                 self._last_lost_stamp = None
@@ -266,6 +280,37 @@ class ContinuousLocalizer:
         out.track_time_s = time.perf_counter() - t0
         self.counts[out.source] += 1
         return out
+
+    def _relocalize(self, out: FramePose, gray: np.ndarray, camera: CameraPose) -> None:
+        """Tracking lost on a kept frame soon after the last published pose: recover it from the
+        keyframes (:mod:`egoreg_ros.frontend.relocalizer`); the pose is gated like a tracked one
+        (within reach of the last published pose) and seeds the tracker."""
+        cfg = self.config
+        with self._lock:
+            last, lost_since, provisional = self._last_published, self._last_lost_stamp, self._provisional
+        if self.relocalizer is None or last is None or provisional or \
+                (lost_since is not None and out.stamp - lost_since > cfg.lost_recovery_s):
+            return
+        rel = self.relocalizer.relocalize(out.seq, out.stamp, gray, camera)
+        if rel is None:
+            return
+        unit = pose_covariance(quat_to_rotmat(rel.qvec), rel.tvec, rel.points.points3d, camera.K)
+        cov = self._tracked_covariance(unit, out.stamp)
+        wp = world_pose(out.stamp, rel.qvec, rel.tvec, cov)
+        ok, why = within_reach(last, wp, self.gate, reference_only=True)
+        if not ok:
+            self.counts["relocalize_gated"] += 1
+            out.reason = f"relocalized pose jumps: {why}"
+            return
+        with self._lock:
+            self.tracker.reseed(rel.points, rel.qvec, rel.tvec, replace=True, origin=Seed("relocalize", wp, False))
+            self._remember(out.seq, wp)
+        self.counts["relocalized"] += 1
+        out.source, out.reason = "tracked", f"relocalized against the tracked frame {rel.keyframe_seq}"
+        out.qvec, out.tvec, out.covariance, out.covariance_unit = rel.qvec, rel.tvec, cov, unit
+        out.residual_px = residual_sigma_px(rel.points.points2d, rel.points.points3d, camera, rel.qvec, rel.tvec)
+        out.since_registration_s = max(0.0, out.stamp - (self._last_registration_stamp or out.stamp))
+        out.tracked_points = len(rel.points)
 
     def _tracked_covariance(self, unit_cov: np.ndarray, stamp: float) -> np.ndarray:
         cfg = self.config
@@ -288,6 +333,8 @@ class ContinuousLocalizer:
         """Forget the stream: window, pruner, tracking, candidates (a jump in a bag, ~/reset)."""
         self.frontend.reset()
         self.tracker.reset()
+        if self.relocalizer is not None:
+            self.relocalizer.reset()
         with self._lock:
             self._poses.clear()
             self._candidates = []
@@ -371,6 +418,19 @@ class ContinuousLocalizer:
             # with sigma 1.46 m, was confirmed and published poses 1.7-1.8 m off)
             return "rejected", f"too uncertain to use (position sigma {sigma:.2f} m > gate_max_position_m)"
         tracked = self._poses.get(seq) if self.tracker.tracking else None
+        if tracked is None and kind == "register" and self.tracker.tracking and not self._provisional:
+            # tracking is healthy but this frame has no tracked pose (lost then, relocalized since):
+            # judged against the tracked pose nearest in time, never a cold start that would
+            # replace healthy tracking and hold publishing back
+            near = min(self._poses.values(), key=lambda p: abs(p.stamp - reg.stamp), default=None)
+            if near is not None and abs(near.stamp - reg.stamp) <= cfg.lost_recovery_s:
+                ok, why = within_reach(near, reg, gate, slack_m=gate.min_position_m)
+                if ok:
+                    return "accepted", "agrees with the tracked pose nearest in time (its own frame has none)"
+                if self._confirming(reg) is not None:
+                    return "confirmed", f"two registrations agree against tracking ({why}): tracking jumps to them"
+                self._add_candidate(reg)
+                return "gated", f"held back: {why} from the tracked pose nearest in time"
         if kind == "replenish":
             if tracked is None:
                 return "rejected", "replenishment: no tracked pose to check it against"

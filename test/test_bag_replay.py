@@ -85,16 +85,16 @@ def test_full_method_replay_by_day(bags, synthetic_map):
 
 def test_xfeat_replay_at_night(bags, synthetic_xfeat_map):
     """XFeat at night through the continuous node (the gates in front of ~/pose): at 320x240
-    some XFeat night registrations are false and confident (frames 36 and 38 of this walk:
-    ~290 inliers, position sigma 0.05 m, 2.1-2.5 m off), so the node must hold them back: no
-    published pose 5 m off (the issue's bound). How many poses arrive, and which frames get
-    registered, depends on the load (XFeat registrations take 0.6 s of CPU, 1-2 s of wall time
-    on a busy machine), so only that registrations ran is asserted, not a count, and the
-    accuracy is asserted on a fixed schedule without DDS
-    (test_continuous.py::test_xfeat_at_night_publishes_no_pose_a_metre_off). Measured here: 60
-    replays with a busy core beside them, 0-11 poses each, worst 1.09 m; one CI run published 5
-    poses ~2.2 m off after 5 right ones (a sparse schedule: two registrations 1 s or more apart
-    confirm each other within 3 m/s x dt + 1 m), so a median bound here failed once in ~12 runs."""
+    some XFeat night registrations are false and confident (on the suite's map, frame 34's is
+    2.4 m off with position sigma ~0.1 m; on other builds frames 36 and 38, 2.1-2.5 m, sigma
+    0.05 m), so the node must hold them back: no published pose 5 m off (the issue's bound).
+    How many poses arrive, and which frames get registered, depends on the load (XFeat
+    registrations take 0.6 s of CPU, 1-2 s of wall time on a busy machine), so only that
+    registrations ran is asserted, not a count; the accuracy is asserted on a fixed schedule
+    without DDS (test_continuous.py::test_xfeat_at_night_publishes_no_pose_a_metre_off).
+    Measured: 60 replays beside a busy core (the node with the hand-over fix of e4c6d52, a map
+    of another build), 0-11 poses each, worst 1.09 m; one CI run before that fix published 5
+    poses ~2.2 m off after 5 right ones, so a median bound here failed once in ~12 runs."""
     run = run_replay(bags["night"], {"map_path": str(synthetic_xfeat_map), "method": "xfeat",
                                      "max_registration_rate": 2.0}, allocate_domain_id(), rate=0.25)
     assert run.node_rc == 0 and run.play_rc == 0, run.node_log

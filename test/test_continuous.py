@@ -85,6 +85,29 @@ def test_tracked_poses_are_as_accurate_as_registered_ones(day_run, walk):
     assert max(reg + trk) < 1.0          # no jump anywhere
 
 
+def test_xfeat_at_night_publishes_no_pose_a_metre_off(synthetic_xfeat_map, walk):
+    """The night walk with ``xfeat`` (the method the product uses at night) on a fixed schedule:
+    a registration every 4 frames at most, each taking effect 0.2 s after its frame, as the node
+    at a quarter of real time registers (test_bag_replay.py replays it over DDS, where which
+    frames get registered depends on the load). At 320x240 some night registrations are false
+    and confident; on the suite's map (one SfM thread: the same map every run) frame 34's is
+    2.4 m off (position sigma ~0.1 m), and an earlier right one confirms it (a reach of
+    3 m/s x 0.37 s + 1 m): the carry check (its inliers tracked to the current frame land 1.1 m
+    from it) keeps it from being published, and nothing over 1 m is. Measured: 0 poses published
+    on this map (5, worst 0.59 m, on another build of it where frame 34 registered 0.14 m off)."""
+    seq, gt, _ = walk
+    cfg = LocalizerConfig(map_path=str(synthetic_xfeat_map), method="xfeat", max_registration_rate=8.0)
+    regs = []
+    rows = register_frames_tracked(Localizer(cfg), list(image_folder_frames(seq / "images_night")),
+                                   intrinsics_lookup(gt), latency_s=0.2, on_registration=regs.append)
+    reg_err = [float(np.linalg.norm(jr.result.camera.with_pose(jr.result.qvec, jr.result.tvec).center
+                                    - gt[jr.job.name].center))
+               for jr in regs if jr.result is not None and jr.result.success]
+    assert len(reg_err) >= 3 and max(reg_err) > 2.0, reg_err    # the hazard is in the stream
+    err = np.array([_err(r, gt) for r in rows if r.registered])
+    assert len(err) == 0 or err.max() < 1.0, err
+
+
 def test_a_registration_of_an_old_frame_reseeds_the_current_frame(localizer, walk):
     """Register frame 2; apply the result only at frame 10: the pose of frame 11 comes from it
     (source registered), stamped frame 11, close to frame 11's ground truth."""
@@ -248,11 +271,17 @@ def test_a_registration_of_an_untracked_frame_is_not_vouched_for_while_tracking_
     with cl._lock:
         cl._poses.pop(job.seq, None)         # as if its frame had no tracked pose (tracking resumed after it)
     judged = cl.apply(jr)
-    assert judged.verdict not in ACCEPTED, (judged.verdict, judged.reason)
+    assert judged.verdict == "gated" and "nearest in time" in judged.reason, (judged.verdict, judged.reason)
     for fr in frames[12:16]:
         out = cl.on_frame(fr.image, fr.stamp, gt[fr.name], name=fr.name)
         if out.has_pose:
             assert _err(out, gt) < 0.5, (out.source, _err(out, gt))
+    # the same frame's registration as it came (not forged): judged against the tracked pose
+    # nearest in time, it agrees and is accepted (it would otherwise restart a cold start over
+    # healthy tracking: what a registration of a frame lost in a head turn met once tracking had
+    # been relocalized after it)
+    right = cl.apply(cl.register(job))
+    assert right.verdict in ACCEPTED and "nearest in time" in right.reason, (right.verdict, right.reason)
 
 
 
@@ -278,8 +307,10 @@ def test_a_registration_too_uncertain_to_be_gated_is_rejected(localizer, walk):
 
 
 def test_tracking_lost_on_a_blank_frame_then_recovered_by_the_next_registration(localizer, walk):
+    """Without relocalization (``track_relocalize`` off, the next test has it on): the first
+    registration after the loss recovers, within reach of the last published pose."""
     _, gt, frames = walk
-    cl = ContinuousLocalizer(localizer, LocalizerConfig(map_path=localizer.config.map_path, method="sift"))
+    cl = ContinuousLocalizer(localizer, LocalizerConfig(map_path=localizer.config.map_path, method="sift", track_relocalize=False))
     outs = _run_until_tracking(cl, frames, gt, 12)
     assert outs[-1].has_pose
     blank = np.zeros_like(frames[12].image)
@@ -291,6 +322,50 @@ def test_tracking_lost_on_a_blank_frame_then_recovered_by_the_next_registration(
     assert jr.verdict == "recovered", (jr.verdict, jr.reason)
     out = cl.on_frame(frames[k].image, frames[k].stamp, gt[frames[k].name], name=frames[k].name)
     assert out.source == "registered" and _err(out, gt) < 0.15
+
+
+def test_tracking_lost_on_a_blank_frame_is_relocalized_from_the_last_tracked_frames(localizer, walk):
+    """``track_relocalize`` (default): the first kept frame after the loss gets its pose from the
+    last tracked frames (ORB, homography, KLT, PnP), with no registration in between, close to
+    its ground truth, and tracking goes on from it. Measured: relocalized at the first kept
+    frame after the blank one, 0.002-0.01 m off."""
+    _, gt, frames = walk
+    cl = ContinuousLocalizer(localizer, LocalizerConfig(map_path=localizer.config.map_path, method="sift"))
+    outs = _run_until_tracking(cl, frames, gt, 12)
+    assert outs[-1].has_pose
+    regs = cl.counts["reg_accepted"] + cl.counts["reg_confirmed"] + cl.counts["reg_cold_start"]
+    lost = cl.on_frame(np.zeros_like(frames[12].image), frames[12].stamp, gt[frames[12].name], name=frames[12].name)
+    assert not lost.has_pose and not cl.tracker.tracking
+    after, k = _to_next_kept_frame(cl, frames, gt, 13)
+    assert after.has_pose and after.source == "tracked" and "relocalized" in after.reason, (after.source, after.reason)
+    assert _err(after, gt) < 0.1, _err(after, gt)
+    assert cl.counts["relocalized"] == 1
+    tracked = 0
+    for fr in frames[k:k + 5]:
+        out = cl.on_frame(fr.image, fr.stamp, gt[fr.name], name=fr.name)
+        if not out.keep:
+            break                     # the walk's head turn starts
+        assert out.has_pose and out.source == "tracked" and _err(out, gt) < 0.1, (out.source, out.reason)
+        tracked += 1
+    assert tracked >= 1
+    assert cl.counts["reg_accepted"] + cl.counts["reg_confirmed"] + cl.counts["reg_cold_start"] == regs
+
+
+def test_a_relocalized_pose_out_of_reach_of_the_last_published_one_is_gated(localizer, walk):
+    """A relocalization that goes wrong (here: the keyframes' 3D points shifted 3 m, so the
+    recovered pose is 3 m off) is gated like a tracked pose: not published, tracking not seeded."""
+    from egoreg_ros.frontend.tracker import Correspondences
+    _, gt, frames = walk
+    cl = ContinuousLocalizer(localizer, LocalizerConfig(map_path=localizer.config.map_path, method="sift"))
+    outs = _run_until_tracking(cl, frames, gt, 12)
+    assert outs[-1].has_pose
+    cl.on_frame(np.zeros_like(frames[12].image), frames[12].stamp, gt[frames[12].name], name=frames[12].name)
+    for kf in cl.relocalizer.candidates(frames[12].stamp):
+        p = kf.points
+        kf.points = Correspondences(p.seq, p.points2d, p.points3d + [3.0, 0.0, 0.0], p.point_ids)
+    after, _ = _to_next_kept_frame(cl, frames, gt, 13, without_pose=True)
+    assert "relocalized pose jumps" in after.reason and cl.counts["relocalize_gated"] >= 1, after.reason
+    assert cl.counts["relocalized"] == 0 and not cl.tracker.tracking
 
 
 def test_a_reseed_carries_at_most_twice_the_tracked_set(localizer, walk):
@@ -319,7 +394,7 @@ def test_a_registration_carried_to_a_pose_out_of_its_reach_is_gated(localizer, w
     against the registration itself, so it is gated, not published."""
     from egoreg_ros.frontend.tracker import Correspondences
     _, gt, frames = walk
-    cl = ContinuousLocalizer(localizer, LocalizerConfig(map_path=localizer.config.map_path, method="sift"))
+    cl = ContinuousLocalizer(localizer, LocalizerConfig(map_path=localizer.config.map_path, method="sift", track_relocalize=False))
     outs = _run_until_tracking(cl, frames, gt, 12)
     assert outs[-1].has_pose
     cl.on_frame(np.zeros_like(frames[12].image), frames[12].stamp, gt[frames[12].name], name=frames[12].name)
@@ -348,7 +423,7 @@ def test_a_registration_handed_over_while_the_camera_thread_is_in_push_is_still_
     skipped the check in this interleaving)."""
     from egoreg_ros.frontend.tracker import Correspondences
     _, gt, frames = walk
-    cl = ContinuousLocalizer(localizer, LocalizerConfig(map_path=localizer.config.map_path, method="sift"))
+    cl = ContinuousLocalizer(localizer, LocalizerConfig(map_path=localizer.config.map_path, method="sift", track_relocalize=False))
     outs = _run_until_tracking(cl, frames, gt, 12)
     assert outs[-1].has_pose
     cl.on_frame(np.zeros_like(frames[12].image), frames[12].stamp, gt[frames[12].name], name=frames[12].name)
