@@ -23,7 +23,9 @@ tracked pose (the map points the last registration gave), so the caller gates it
 (within reach of the last published pose) and hands it to the tracker. A view that the
 keyframes did not see (a turn to a new part of the landmark) is not recovered: the next
 registration is. Keyframe ORB features are computed only when a relocalization tries that
-keyframe; the cost falls on lost frames only (``egoreg bench continuous`` reports it).
+keyframe, on half-resolution images, and at most ``max_tries`` keyframes are tried per frame:
+the cost falls on lost kept frames only, on the camera thread (``egoreg bench track``
+measures it).
 """
 from __future__ import annotations
 
@@ -43,8 +45,9 @@ log = logging.getLogger(__name__)
 class RelocalizerParams:
     keyframe_every: int = 10       # tracked frames between keyframes (the newest tracked frame is tried too)
     keyframes: int = 3             # kept, besides the newest tracked frame
+    max_tries: int = 4             # keyframes tried per frame (newest first): bounds the camera thread's cost
     max_age_s: float = 3.0         # keyframes older than this are not tried
-    orb_features: int = 1000
+    orb_features: int = 500        # on the half-resolution frame (the cost: ~4x less than full)
     ratio: float = 0.8             # Lowe ratio of the ORB matches
     min_matches: int = 25          # homography inliers
     homography_error_px: float = 4.0
@@ -116,21 +119,25 @@ class KeyframeRelocalizer:
         if not kfs:
             return None
         self.attempts += 1
-        kp, desc = self._orb.detectAndCompute(gray, None)
-        if desc is None or len(kp) < self.params.min_matches:
+        pts, desc = self._features(gray)
+        if desc is None or len(pts) < self.params.min_matches:
             return None
-        pts = np.float32([k.pt for k in kp])
-        for kf in kfs:
+        for kf in kfs[:max(1, self.params.max_tries)]:
             got = self._from_keyframe(kf, seq, gray, camera, pts, desc)
             if got is not None:
                 self.recovered += 1
                 return got
         return None
 
+    def _features(self, gray: np.ndarray) -> tuple:
+        """ORB of the half-resolution image, points in full-resolution pixels."""
+        kp, desc = self._orb.detectAndCompute(cv2.pyrDown(gray), None)
+        pts = np.float32([k.pt for k in kp]).reshape(-1, 2) * 2.0 + 0.5 if kp else np.zeros((0, 2), np.float32)
+        return pts, desc
+
     def _keyframe_orb(self, kf: Keyframe) -> tuple:
         if kf.orb is None:
-            kp, desc = self._orb.detectAndCompute(kf.gray, None)
-            kf.orb = (np.float32([k.pt for k in kp]) if kp else np.zeros((0, 2), np.float32), desc)
+            kf.orb = self._features(kf.gray)
         return kf.orb
 
     def _from_keyframe(self, kf: Keyframe, seq: int, gray: np.ndarray, camera: CameraPose,
