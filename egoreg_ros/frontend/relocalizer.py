@@ -132,7 +132,8 @@ class KeyframeRelocalizer:
     def _features(self, gray: np.ndarray) -> tuple:
         """ORB of the half-resolution image, points in full-resolution pixels."""
         kp, desc = self._orb.detectAndCompute(cv2.pyrDown(gray), None)
-        pts = np.float32([k.pt for k in kp]).reshape(-1, 2) * 2.0 + 0.5 if kp else np.zeros((0, 2), np.float32)
+        # pyrDown's pixel x is the Gaussian centred on full-resolution pixel 2x
+        pts = np.float32([k.pt for k in kp]).reshape(-1, 2) * 2.0 if kp else np.zeros((0, 2), np.float32)
         return pts, desc
 
     def _keyframe_orb(self, kf: Keyframe) -> tuple:
