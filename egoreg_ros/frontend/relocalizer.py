@@ -37,7 +37,7 @@ import cv2
 import numpy as np
 
 from ..geometry import CameraPose
-from .tracker import Correspondences, motion_only_pnp
+from .tracker import Correspondences, lk_forward_backward, motion_only_pnp
 
 log = logging.getLogger(__name__)
 
@@ -90,8 +90,6 @@ class KeyframeRelocalizer:
                         criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.03))
         self._keyframes: deque = deque(maxlen=max(1, p.keyframes))
         self._newest: Keyframe | None = None
-        self.attempts = 0
-        self.recovered = 0
 
     def reset(self) -> None:
         self._keyframes.clear()
@@ -118,14 +116,12 @@ class KeyframeRelocalizer:
         kfs = self.candidates(stamp)
         if not kfs:
             return None
-        self.attempts += 1
         pts, desc = self._features(gray)
         if desc is None or len(pts) < self.params.min_matches:
             return None
         for kf in kfs[:max(1, self.params.max_tries)]:
             got = self._from_keyframe(kf, seq, gray, camera, pts, desc)
             if got is not None:
-                self.recovered += 1
                 return got
         return None
 
@@ -161,14 +157,9 @@ class KeyframeRelocalizer:
         h, w = gray.shape[:2]
         start = cv2.perspectiveTransform(kf.points.points2d.reshape(-1, 1, 2).astype(np.float32), H)
         warped = cv2.warpPerspective(kf.gray, H, (w, h))
-        fwd, st_f, _ = cv2.calcOpticalFlowPyrLK(warped, gray, start, start.copy(),
-                                                flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **self._lk)
-        back, st_b, _ = cv2.calcOpticalFlowPyrLK(gray, warped, fwd, start.copy(),
-                                                 flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **self._lk)
-        fwd, start = fwd.reshape(-1, 2), start.reshape(-1, 2)
-        fb = np.linalg.norm(back.reshape(-1, 2) - start, axis=1)
-        ok = ((st_f.ravel() == 1) & (st_b.ravel() == 1) & (fb <= p.fb_max_error_px)
-              & (fwd[:, 0] >= 0) & (fwd[:, 0] <= w - 1) & (fwd[:, 1] >= 0) & (fwd[:, 1] <= h - 1))
+        # from the warped keyframe, where the points now are, to the frame: what is left is parallax
+        fwd, ok = lk_forward_backward(warped, gray, start, self._lk, p.fb_max_error_px, initial=start)
+        start = start.reshape(-1, 2)
         if int(ok.sum()) < p.min_points:
             inside = int(((start[:, 0] >= 0) & (start[:, 0] <= w - 1) & (start[:, 1] >= 0) & (start[:, 1] <= h - 1)).sum())
             log.debug("frame %d from keyframe %d: %d ORB matches, %d homography inliers, %d of %d points tracked "

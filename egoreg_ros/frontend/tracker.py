@@ -341,12 +341,26 @@ class PoseTracker:
     def _track_points(self, src: np.ndarray, dst: np.ndarray, corr: Correspondences, seq: int) -> Correspondences:
         if len(corr) == 0:
             return Correspondences(seq, corr.points2d, corr.points3d, corr.point_ids)
-        start = np.ascontiguousarray(corr.points2d, np.float32).reshape(-1, 1, 2)
-        fwd, st_f, _ = cv2.calcOpticalFlowPyrLK(src, dst, start, None, **self._lk)
-        back, st_b, _ = cv2.calcOpticalFlowPyrLK(dst, src, fwd, None, **self._lk)
-        fwd = fwd.reshape(-1, 2)
-        fb = np.linalg.norm(back.reshape(-1, 2) - start.reshape(-1, 2), axis=1)
-        h, w = dst.shape[:2]
-        ok = ((st_f.ravel() == 1) & (st_b.ravel() == 1) & (fb <= self.params.fb_max_error_px)
-              & (fwd[:, 0] >= 0) & (fwd[:, 0] <= w - 1) & (fwd[:, 1] >= 0) & (fwd[:, 1] <= h - 1))
+        fwd, ok = lk_forward_backward(src, dst, corr.points2d, self._lk, self.params.fb_max_error_px)
         return Correspondences(seq, fwd[ok].astype(np.float32), corr.points3d[ok], corr.point_ids[ok])
+
+
+def lk_forward_backward(src: np.ndarray, dst: np.ndarray, points: np.ndarray, lk: dict, fb_max_error_px: float,
+                        initial: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Pyramidal LK of ``points`` from ``src`` to ``dst`` and back: (N, 2) positions in ``dst``
+    and the mask of those tracked both ways within ``fb_max_error_px`` and inside ``dst``.
+    ``initial``: starting guesses in ``dst`` (OPTFLOW_USE_INITIAL_FLOW), else ``points``."""
+    start = np.ascontiguousarray(points, np.float32).reshape(-1, 1, 2)
+    if initial is None:
+        fwd, st_f, _ = cv2.calcOpticalFlowPyrLK(src, dst, start, None, **lk)
+        back, st_b, _ = cv2.calcOpticalFlowPyrLK(dst, src, fwd, None, **lk)
+    else:
+        guess = np.ascontiguousarray(initial, np.float32).reshape(-1, 1, 2)
+        fwd, st_f, _ = cv2.calcOpticalFlowPyrLK(src, dst, start, guess.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
+        back, st_b, _ = cv2.calcOpticalFlowPyrLK(dst, src, fwd, start.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
+    fwd = fwd.reshape(-1, 2)
+    fb = np.linalg.norm(back.reshape(-1, 2) - start.reshape(-1, 2), axis=1)
+    h, w = dst.shape[:2]
+    ok = ((st_f.ravel() == 1) & (st_b.ravel() == 1) & (fb <= fb_max_error_px)
+          & (fwd[:, 0] >= 0) & (fwd[:, 0] <= w - 1) & (fwd[:, 1] >= 0) & (fwd[:, 1] <= h - 1))
+    return fwd, ok
